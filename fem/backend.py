@@ -1,0 +1,92 @@
+"""The one place that initialises Taichi for the simulator.
+
+Kernel modules (``*_kernels.py``) import ``taichi`` for its decorators, but only this module calls
+``ti.init``. Nothing is allocated at import time: the CLI and the test fixtures call :func:`init` once,
+before any :class:`fem.Model` is built.
+
+Precision is process-wide (Taichi's ``default_fp``): every ``float`` field and every ``float`` in a kernel
+follows it, so the same kernels run in float32 or float64. ``real`` holds the matching Taichi dtype for the
+few calls (``ti.svd``) that need it spelled out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+from dataclasses import dataclass
+
+import taichi as ti
+
+#: Taichi dtype of floating-point fields and kernel math, set by :func:`init` (f64 until then).
+real = ti.f64
+
+
+@dataclass(frozen=True)
+class BackendConfig:
+    """What :func:`init` was called with.
+
+    arch: "cpu" or "cuda". precision: "f32" or "f64". threads: CPU worker threads (None = all cores).
+    """
+
+    arch: str
+    precision: str
+    threads: int | None
+
+
+_config: BackendConfig | None = None
+
+
+def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = None,
+         debug: bool = False, quiet: bool = True) -> BackendConfig:
+    """Initialise Taichi once per process.
+
+    Calling it again with the same settings is a no-op; different settings raise, because fields already
+    allocated would silently keep the old precision.
+
+    arch: "cpu" (default) or "cuda". precision: "f32" or "f64". threads: CPU thread count; results are
+    bitwise reproducible for a fixed count. quiet: keep Taichi's banner off stdout.
+    """
+    global _config, real
+    if arch not in ("cpu", "cuda"):
+        raise ValueError(f"backend arch: expected 'cpu' or 'cuda', got {arch!r}")
+    if precision not in ("f32", "f64"):
+        raise ValueError(f"backend precision: expected 'f32' or 'f64', got {precision!r}")
+    if threads is not None and (int(threads) != threads or threads < 1):
+        raise ValueError(f"backend threads: expected a positive integer or None, got {threads!r}")
+    wanted = BackendConfig(arch, precision, threads)
+    if _config is not None:
+        if _config != wanted:
+            raise RuntimeError(f"taichi is already initialised with {_config}; cannot switch to {wanted} "
+                               "in the same process")
+        return _config
+    real = ti.f64 if precision == "f64" else ti.f32
+    kwargs = dict(arch=ti.cpu if arch == "cpu" else ti.cuda, default_fp=real, default_ip=ti.i32,
+                  debug=debug, log_level=ti.WARN)
+    if arch == "cpu":
+        kwargs["cpu_max_num_threads"] = threads or os.cpu_count() or 1
+    # Taichi prints its banner to stdout; commands that emit machine-readable stdout need it elsewhere.
+    sink = io.StringIO() if quiet else None
+    with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
+        ti.init(**kwargs)
+    _config = wanted
+    return _config
+
+
+def config() -> BackendConfig:
+    """The active configuration; raises if :func:`init` has not been called."""
+    if _config is None:
+        raise RuntimeError("fem.backend.init() must be called before building a Model")
+    return _config
+
+
+def is_initialized() -> bool:
+    return _config is not None
+
+
+def cuda_available() -> bool:
+    """True when this Taichi build supports CUDA and a driver is present (does not initialise Taichi)."""
+    try:
+        return bool(ti._lib.core.with_cuda()) and os.path.exists("/dev/nvidiactl")
+    except AttributeError:
+        return False

@@ -1,0 +1,301 @@
+"""The arena: every body's vertices and tets in flat Taichi fields, plus State and Control.
+
+``ModelBuilder.add_body`` collects meshes and materials on the host; ``finalize`` packs them into one
+:class:`Model` with a body table (``body_vertex_start/count``, ``body_tet_start/count``), so one kernel
+launch covers all bodies. :class:`State` holds positions and velocities, :class:`Control` the per-step inputs
+(pins, per-body accelerations, rest-state stretch). Solver scratch lives in :mod:`fem.solver`.
+
+Units: SI throughout (m, s, kg, Pa).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from . import backend
+from .materials import Material
+from .mesh import TetMesh
+
+#: Vertices per reduction chunk. Chunks never straddle bodies, so per-body sums do not depend on where a
+#: body sits in the arena (a body steps bitwise the same alone or with others).
+REDUCTION_CHUNK = 256
+
+DAMPING_MODELS = {"diagonal": 0, "green": 1}
+
+
+@dataclass(frozen=True)
+class BodyInfo:
+    """One row of the body table (host side)."""
+
+    name: str
+    vertex_start: int
+    vertex_count: int
+    tet_start: int
+    tet_count: int
+    material: Material
+    damping: float
+    damping_model: str
+
+
+class ModelBuilder:
+    """Collects bodies on the host; ``finalize()`` allocates the arena."""
+
+    def __init__(self):
+        self._bodies: list[tuple[TetMesh, Material, str, float, str, np.ndarray]] = []
+
+    def add_body(self, mesh: TetMesh, material: Material, *, name: str | None = None, damping: float = 0.0,
+                 damping_model: str = "diagonal", positions: np.ndarray | None = None) -> int:
+        """Add one body; returns its index.
+
+        mesh: rest shape. material: elastic model and density. damping: Rayleigh coefficient k_R [s]
+        (damping stress 2 k_R mu eps_dot + k_R lam tr(eps_dot) I). damping_model: "diagonal" (strain rate in
+        the SVD frame, PhysBAM) or "green" (Green strain rate, exactly zero for rigid spin). positions:
+        initial positions [m], shape (vertex_count, 3); default the rest vertices.
+        """
+        name = name if name is not None else f"body{len(self._bodies)}"
+        if any(b[2] == name for b in self._bodies):
+            raise ValueError(f"add_body: name {name!r} is already used by another body")
+        if not isinstance(mesh, TetMesh):
+            raise TypeError(f"add_body {name!r}: mesh must be a fem.TetMesh, got {type(mesh).__name__}")
+        if not isinstance(material, Material):
+            raise TypeError(f"add_body {name!r}: material must be a fem.materials.Material, "
+                            f"got {type(material).__name__}")
+        if not (np.isfinite(damping) and damping >= 0.0):
+            raise ValueError(f"add_body {name!r}: damping: expected a finite k_R >= 0 [s], got {damping!r}")
+        if damping_model not in DAMPING_MODELS:
+            raise ValueError(f"add_body {name!r}: damping_model: expected one of {sorted(DAMPING_MODELS)}, "
+                             f"got {damping_model!r}")
+        if positions is None:
+            positions = mesh.vertices
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.shape != (mesh.vertex_count, 3) or not np.isfinite(positions).all():
+            raise ValueError(f"add_body {name!r}: positions: expected finite values of shape "
+                             f"({mesh.vertex_count}, 3), got shape {positions.shape}")
+        self._bodies.append((mesh, material, name, float(damping), damping_model, positions))
+        return len(self._bodies) - 1
+
+    def finalize(self) -> "Model":
+        if not self._bodies:
+            raise ValueError("ModelBuilder.finalize: no bodies were added")
+        backend.config()  # raises a clear error when taichi is not initialised
+        return Model(self._bodies)
+
+
+def _chunk_table(body_vertex_start: np.ndarray, body_vertex_count: np.ndarray):
+    """Chunks of at most REDUCTION_CHUNK vertices inside each body -> (start, end, body_chunk_start)."""
+    starts, ends, first = [], [], [0]
+    for start, count in zip(body_vertex_start, body_vertex_count):
+        for s in range(start, start + count, REDUCTION_CHUNK):
+            starts.append(s)
+            ends.append(min(s + REDUCTION_CHUNK, start + count))
+        first.append(len(starts))
+    return np.array(starts, np.int32), np.array(ends, np.int32), np.array(first, np.int32)
+
+
+@ti.data_oriented
+class Model:
+    """Static per-vertex and per-tet data of all bodies (read-only after construction).
+
+    Host copies (numpy) of everything are kept as ``host_*`` attributes for tests and output.
+    """
+
+    def __init__(self, bodies):
+        rows, verts, tets, rest_inv, volumes, masses, kinds, params, lame, damp, damp_model = \
+            [], [], [], [], [], [], [], [], [], [], []
+        tet_cfl = []
+        v0 = t0 = 0
+        for mesh, material, name, damping, damping_model, positions in bodies:
+            rows.append(BodyInfo(name, v0, mesh.vertex_count, t0, mesh.tet_count, material, damping,
+                                 damping_model))
+            verts.append(positions)
+            tets.append(mesh.tets.astype(np.int64) + v0)
+            rest_inv.append(mesh.rest_inverse)
+            volumes.append(mesh.rest_volumes)
+            masses.append(mesh.vertex_masses(material.density))
+            kinds.append(np.full(mesh.tet_count, material.kind, np.int32))
+            params.append(np.tile(np.asarray(material.kernel_parameters(), np.float64), (mesh.tet_count, 1)))
+            lame.append(np.tile([material.mu, material.lam], (mesh.tet_count, 1)))
+            damp.append(np.full(mesh.tet_count, damping))
+            damp_model.append(np.full(mesh.tet_count, DAMPING_MODELS[damping_model], np.int32))
+            # Explicit-step limit per tet: min rest altitude over the P-wave speed (fem-anchors 2.2).
+            tet_cfl.append(mesh.min_altitudes * np.sqrt(material.density / material.cfl_modulus()))
+            v0 += mesh.vertex_count
+            t0 += mesh.tet_count
+        self.bodies: tuple[BodyInfo, ...] = tuple(rows)
+        self.body_count = len(rows)
+        self.vertex_count = v0
+        self.tet_count = t0
+        self.host_rest_positions = np.concatenate(verts)
+        self.host_tets = np.concatenate(tets).astype(np.int32)
+        self.host_rest_inverse = np.concatenate(rest_inv)
+        self.host_rest_volume = np.concatenate(volumes)
+        self.host_mass = np.concatenate(masses)
+        self.host_material_kind = np.concatenate(kinds)
+        self.host_material_parameters = np.concatenate(params)
+        self.host_lame = np.concatenate(lame)
+        self.host_damping = np.concatenate(damp)
+        self.host_damping_model = np.concatenate(damp_model)
+        self.host_tet_cfl_dt = np.concatenate(tet_cfl)
+        self.host_body_vertex_start = np.array([b.vertex_start for b in rows], np.int32)
+        self.host_body_vertex_count = np.array([b.vertex_count for b in rows], np.int32)
+        self.host_body_tet_start = np.array([b.tet_start for b in rows], np.int32)
+        self.host_body_tet_count = np.array([b.tet_count for b in rows], np.int32)
+        self.host_vertex_body = np.repeat(np.arange(len(rows), dtype=np.int32), self.host_body_vertex_count)
+        self.host_tet_body = np.repeat(np.arange(len(rows), dtype=np.int32), self.host_body_tet_count)
+        offsets, entries = [], []
+        for (mesh, *_), row in zip(bodies, rows):
+            off, ent = mesh.vertex_tet_incidence
+            offsets.append(off[:-1].astype(np.int64) + 4 * row.tet_start)
+            entries.append(ent.astype(np.int64) + 4 * row.tet_start)
+        self.host_incidence_offsets = np.append(np.concatenate(offsets), 4 * t0).astype(np.int32)
+        self.host_incidence_entries = np.concatenate(entries).astype(np.int32)
+        chunk_start, chunk_end, body_chunk = _chunk_table(self.host_body_vertex_start,
+                                                          self.host_body_vertex_count)
+        self.chunk_count = len(chunk_start)
+
+        V, T, B, C = self.vertex_count, self.tet_count, self.body_count, self.chunk_count
+        self.vertex_mass = ti.field(float, V)
+        self.vertex_body = ti.field(ti.i32, V)
+        self.vertex_incidence_offsets = ti.field(ti.i32, V + 1)
+        self.vertex_incidence_entries = ti.field(ti.i32, 4 * T)
+        self.tet_indices = ti.Vector.field(4, ti.i32, T)
+        self.tet_rest_inverse = ti.Matrix.field(3, 3, float, T)
+        self.tet_rest_volume = ti.field(float, T)
+        self.tet_material_kind = ti.field(ti.i32, T)
+        self.tet_material_parameters = ti.Vector.field(4, float, T)
+        self.tet_lame = ti.Vector.field(2, float, T)
+        self.tet_damping = ti.field(float, T)
+        self.tet_damping_model = ti.field(ti.i32, T)
+        self.chunk_start = ti.field(ti.i32, C)
+        self.chunk_end = ti.field(ti.i32, C)
+        self.body_chunk_start = ti.field(ti.i32, B + 1)
+        self.body_vertex_start = ti.field(ti.i32, B)
+        self.body_vertex_count = ti.field(ti.i32, B)
+
+        self.vertex_mass.from_numpy(self.host_mass)
+        self.vertex_body.from_numpy(self.host_vertex_body)
+        self.vertex_incidence_offsets.from_numpy(self.host_incidence_offsets)
+        self.vertex_incidence_entries.from_numpy(self.host_incidence_entries)
+        self.tet_indices.from_numpy(self.host_tets)
+        self.tet_rest_inverse.from_numpy(self.host_rest_inverse)
+        self.tet_rest_volume.from_numpy(self.host_rest_volume)
+        self.tet_material_kind.from_numpy(self.host_material_kind)
+        self.tet_material_parameters.from_numpy(self.host_material_parameters)
+        self.tet_lame.from_numpy(self.host_lame)
+        self.tet_damping.from_numpy(self.host_damping)
+        self.tet_damping_model.from_numpy(self.host_damping_model)
+        self.chunk_start.from_numpy(chunk_start)
+        self.chunk_end.from_numpy(chunk_end)
+        self.body_chunk_start.from_numpy(body_chunk)
+        self.body_vertex_start.from_numpy(self.host_body_vertex_start)
+        self.body_vertex_count.from_numpy(self.host_body_vertex_count)
+
+    @property
+    def cfl_dt(self) -> float:
+        """Largest stable explicit step [s] at cfl number 1 (rest state, hardening tangent)."""
+        return float(self.host_tet_cfl_dt.min())
+
+    def body_index(self, name: str) -> int:
+        for i, b in enumerate(self.bodies):
+            if b.name == name:
+                return i
+        raise KeyError(f"no body named {name!r}; bodies are {[b.name for b in self.bodies]}")
+
+    def body_slice(self, i_body: int) -> slice:
+        b = self.bodies[i_body]
+        return slice(b.vertex_start, b.vertex_start + b.vertex_count)
+
+    def state(self) -> "State":
+        """A new State at the bodies' initial positions, at rest."""
+        s = State(self.vertex_count)
+        s.x.from_numpy(self.host_rest_positions)
+        s.v.fill(0.0)
+        return s
+
+    def control(self) -> "Control":
+        return Control(self)
+
+
+@ti.data_oriented
+class State:
+    """Positions ``x`` [m] and velocities ``v`` [m/s] of every arena vertex, shape (vertex_count, 3)."""
+
+    def __init__(self, vertex_count: int):
+        self.vertex_count = vertex_count
+        self.x = ti.Vector.field(3, float, vertex_count)
+        self.v = ti.Vector.field(3, float, vertex_count)
+
+    def positions(self) -> np.ndarray:
+        return self.x.to_numpy().astype(np.float64)
+
+    def velocities(self) -> np.ndarray:
+        return self.v.to_numpy().astype(np.float64)
+
+    def set(self, *, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> None:
+        """Overwrite positions [m] and/or velocities [m/s], each shape (vertex_count, 3)."""
+        for label, value, field in (("positions", positions, self.x), ("velocities", velocities, self.v)):
+            if value is None:
+                continue
+            value = np.asarray(value, dtype=np.float64)
+            if value.shape != (self.vertex_count, 3) or not np.isfinite(value).all():
+                raise ValueError(f"State.set: {label}: expected finite values of shape "
+                                 f"({self.vertex_count}, 3), got shape {value.shape}")
+            field.from_numpy(value)
+
+    def copy_from(self, other: "State") -> None:
+        self.x.copy_from(other.x)
+        self.v.copy_from(other.v)
+
+
+@ti.data_oriented
+class Control:
+    """Per-step inputs.
+
+    vertex_pinned: 1 for kinematic vertices, shape (vertex_count,); they move with vertex_pin_velocity
+    [m/s] and ignore forces. body_acceleration: external acceleration per body [m/s^2] added to gravity,
+    shape (body_count, 3). tet_rest_stretch_inverse: Fp^-1 of the rest-state modification (Irving 2004 sec. 6,
+    WALL-E rest targeting), shape (tet_count, 3, 3); the identity leaves the rest shape as meshed.
+    """
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.vertex_pinned = ti.field(ti.i32, model.vertex_count)
+        self.vertex_pin_velocity = ti.Vector.field(3, float, model.vertex_count)
+        self.body_acceleration = ti.Vector.field(3, float, model.body_count)
+        self.tet_rest_stretch_inverse = ti.Matrix.field(3, 3, float, model.tet_count)
+        self.vertex_pinned.fill(0)
+        self.vertex_pin_velocity.fill(0.0)
+        self.body_acceleration.fill(0.0)
+        eye = np.broadcast_to(np.eye(3), (model.tet_count, 3, 3)).copy()
+        self.tet_rest_stretch_inverse.from_numpy(eye)
+
+    def pin(self, vertex_indices, *, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Make arena vertices kinematic, moving at ``velocity`` [m/s] (one (3,) or (k, 3))."""
+        idx = np.asarray(vertex_indices, dtype=np.int64).ravel()
+        if idx.size and (idx.min() < 0 or idx.max() >= self.model.vertex_count):
+            raise ValueError(f"Control.pin: vertex indices must be in [0, {self.model.vertex_count}), "
+                             f"got range [{idx.min()}, {idx.max()}]")
+        pinned = self.vertex_pinned.to_numpy()
+        pinned[idx] = 1
+        self.vertex_pinned.from_numpy(pinned)
+        vel = self.vertex_pin_velocity.to_numpy().astype(np.float64)
+        vel[idx] = np.broadcast_to(np.asarray(velocity, np.float64), (idx.size, 3))
+        self.vertex_pin_velocity.from_numpy(vel)
+
+    def set_body_acceleration(self, i_body: int, acceleration) -> None:
+        acc = self.body_acceleration.to_numpy().astype(np.float64)
+        acc[i_body] = np.asarray(acceleration, np.float64)
+        self.body_acceleration.from_numpy(acc)
+
+    def set_rest_stretch_inverse(self, values: np.ndarray) -> None:
+        """Fp^-1 per tet, shape (tet_count, 3, 3), symmetric positive definite."""
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (self.model.tet_count, 3, 3) or not np.isfinite(values).all():
+            raise ValueError(f"Control.set_rest_stretch_inverse: expected finite (tet_count, 3, 3) = "
+                             f"({self.model.tet_count}, 3, 3), got {values.shape}")
+        if (np.linalg.det(values) <= 0).any():
+            raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
+        self.tet_rest_stretch_inverse.from_numpy(values)

@@ -1,0 +1,202 @@
+"""The time step: explicit elasticity, implicit damping (Bridson, Marino, Fedkiw 2003; Irving et al. 2004).
+
+One substep of size dt from (x^n, v^n), as in PhysBAM's NEWMARK_EVOLUTION (fem-anchors.md sec. 2.1):
+
+1. position update: SVDs at x^n; solve (M - dt/2 D(x^n)) v^{n+1/2} = M v^n + dt/2 f(x^n) by CG;
+   x^{n+1} = x^n + dt v^{n+1/2};
+2. velocity update: SVDs at x^{n+1/2} = (x^n + x^{n+1}) / 2; solve
+   (M - dt/2 D) v' = M v^n + dt/2 f(x^{n+1/2}) and set v^{n+1} = 2 v' - v^n (trapezoidal).
+
+f is elastic plus gravity plus each body's external acceleration; D is the damping operator of
+:mod:`fem.force_kernels`. Pinned vertices move with their prescribed velocity. After every substep a
+finite-check raises :class:`SimulationError` naming the body and the step, before anything non-finite can be
+written out. :meth:`Solver.advance` picks the substep count from the CFL limit (P-wave speed over the
+smallest rest altitude, hardening tangent included) and a strain-rate limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from . import backend
+from . import force_kernels as fk
+from . import solver_kernels as sk
+from .model import Control, Model, State
+
+
+class SimulationError(RuntimeError):
+    """The state became non-finite; the message names the bodies and the step."""
+
+
+class Solver:
+    """Steps every body of a :class:`Model` together.
+
+    gravity: acceleration [m/s^2], shape (3,) (y is up by default). cfl: fraction of the explicit stability
+    limit used by :meth:`advance`. max_strain_per_step: largest |F_dot| dt allowed per substep.
+    cg_tolerance: reduction of the residual (mass norm) from its initial value at which each body's damping
+    CG stops (or at the round-off floor of the right-hand side). cg_max_iterations:
+    hard cap per solve.
+    """
+
+    def __init__(self, model: Model, *, gravity=(0.0, -9.81, 0.0), cfl: float = 0.5,
+                 max_strain_per_step: float = 0.1, cg_tolerance: float = 1e-6, cg_max_iterations: int = 200):
+        if not (0.0 < cfl <= 1.0):
+            raise ValueError(f"Solver cfl: expected 0 < cfl <= 1, got {cfl}")
+        if not (max_strain_per_step > 0.0):
+            raise ValueError(f"Solver max_strain_per_step: expected > 0, got {max_strain_per_step}")
+        if not (0.0 < cg_tolerance < 1.0) or cg_max_iterations < 1:
+            raise ValueError("Solver: cg_tolerance must be in (0, 1) and cg_max_iterations >= 1")
+        self.model = model
+        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
+        self.cfl = float(cfl)
+        self.max_strain_per_step = float(max_strain_per_step)
+        self.cg_tolerance = float(cg_tolerance)
+        self.cg_max_iterations = int(cg_max_iterations)
+        self.step_count = 0
+        self._cg_floor = 64.0 * float(np.finfo(np.float64 if backend.config().precision == "f64"
+                                                 else np.float32).eps)
+        #: CG iterations of the last position and velocity solves (max over bodies).
+        self.last_cg_iterations = (0, 0)
+        V, T, B, C = model.vertex_count, model.tet_count, model.body_count, model.chunk_count
+        vec = lambda: ti.Vector.field(3, float, V)  # noqa: E731 - a local allocation shorthand
+        self._tet_u = ti.Matrix.field(3, 3, float, T)
+        self._tet_v = ti.Matrix.field(3, 3, float, T)
+        self._tet_f = ti.Matrix.field(3, 3, float, T)
+        self._tet_force = ti.Vector.field(3, float, (T, 4))
+        self._tet_energy = ti.field(float, T)
+        self._force, self._rhs, self._w, self._r, self._z, self._p, self._ap = (vec() for _ in range(7))
+        self._x_new, self._x_mid = vec(), vec()
+        self._chunk = ti.field(float, C)
+        self._body_rz = ti.field(float, B)
+        self._body_threshold = ti.field(float, B)
+        self._body_alpha = ti.field(float, B)
+        self._body_active = ti.field(ti.i32, B)
+        self._body_flag = ti.field(ti.i32, B)
+
+    # -- public API ---------------------------------------------------------------------------------------
+
+    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
+        """Advance one substep of ``dt`` [s] from ``state_in`` into ``state_out`` (may be the same object)."""
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"Solver.step: dt must be finite and > 0, got {dt}")
+        m, h = self.model, 0.5 * dt
+        g = ti.Vector(list(self.gravity))
+        # Position update at x^n.
+        self._elastic(control, state_in.x)
+        sk.half_step_rhs(m, control, state_in.v, self._force, g, h, self._rhs)
+        it_pos = self._solve_damping(control, state_in.x, state_in.v, h)
+        sk.advance_positions(state_in.x, self._w, dt, self._x_new, self._x_mid)
+        # Velocity update at the midpoint.
+        self._elastic(control, self._x_mid)
+        sk.half_step_rhs(m, control, state_in.v, self._force, g, h, self._rhs)
+        it_vel = self._solve_damping(control, self._x_mid, self._w, h)
+        sk.finish_velocities(control, state_in.v, self._w, state_out.v)
+        state_out.x.copy_from(self._x_new)
+        self.step_count += 1
+        self.last_cg_iterations = (it_pos, it_vel)
+        self.check_finite(state_out)
+
+    def stable_dt(self, state: State, control: Control) -> float:
+        """Largest substep [s] allowed now: cfl * CFL limit, and the strain-rate limit."""
+        dt = self.cfl * self.model.cfl_dt
+        rate = float(fk.max_strain_rate(self.model, control, state.v))
+        if rate > 0.0:
+            dt = min(dt, self.max_strain_per_step / rate)
+        return dt
+
+    def advance(self, state: State, control: Control, duration: float) -> int:
+        """Advance ``state`` in place by ``duration`` [s] in equal substeps; returns the substep count.
+
+        The count is chosen once from :meth:`stable_dt` at the start, so a given state and duration always
+        take the same substeps (reproducible re-sims).
+        """
+        if not (duration > 0.0 and math.isfinite(duration)):
+            raise ValueError(f"Solver.advance: duration must be finite and > 0, got {duration}")
+        substeps = max(1, math.ceil(duration / self.stable_dt(state, control) - 1e-9))
+        dt = duration / substeps
+        for _ in range(substeps):
+            self.step(state, state, control, dt)
+        return substeps
+
+    def forces(self, state: State, control: Control) -> np.ndarray:
+        """Elastic nodal forces [N] at ``state.x``, shape (vertex_count, 3)."""
+        self._elastic(control, state.x)
+        return self._force.to_numpy().astype(np.float64)
+
+    def tet_corner_forces(self, state: State, control: Control) -> np.ndarray:
+        """Elastic force of every tet on each of its 4 corners [N], shape (tet_count, 4, 3)."""
+        self._elastic(control, state.x)
+        return self._tet_force.to_numpy().astype(np.float64)
+
+    def damping_forces(self, state: State, control: Control) -> np.ndarray:
+        """Damping forces D(x) v [N] at ``state``, shape (vertex_count, 3)."""
+        self._elastic(control, state.x)
+        fk.damping_tet_forces(self.model, control, state.x, state.v, self._tet_u, self._tet_v, self._tet_f,
+                              self._tet_force)
+        fk.gather_vertex_forces(self.model, self._tet_force, self._force)
+        return self._force.to_numpy().astype(np.float64)
+
+    def tet_energies(self, state: State, control: Control) -> np.ndarray:
+        """Elastic energy per tet [J], shape (tet_count,)."""
+        fk.tet_energies(self.model, control, state.x, self._tet_energy)
+        return self._tet_energy.to_numpy().astype(np.float64)
+
+    def body_energies(self, state: State, control: Control) -> dict[str, np.ndarray]:
+        """Per body: elastic, kinetic and gravitational energy [J], each shape (body_count,).
+
+        Summed on the host in a fixed order, so reproducible.
+        """
+        m = self.model
+        tet_e = self.tet_energies(state, control)
+        x, v = state.positions(), state.velocities()
+        kinetic = 0.5 * m.host_mass * (v * v).sum(axis=1)
+        potential = -m.host_mass * (x @ self.gravity)
+        out = {"elastic": np.zeros(m.body_count), "kinetic": np.zeros(m.body_count),
+               "gravity": np.zeros(m.body_count)}
+        for i, b in enumerate(m.bodies):
+            vs = slice(b.vertex_start, b.vertex_start + b.vertex_count)
+            out["elastic"][i] = tet_e[b.tet_start:b.tet_start + b.tet_count].sum()
+            out["kinetic"][i] = kinetic[vs].sum()
+            out["gravity"][i] = potential[vs].sum()
+        return out
+
+    def check_finite(self, state: State) -> None:
+        """Raise :class:`SimulationError` if any body has a non-finite position or velocity."""
+        if sk.find_non_finite(self.model, state.x, state.v, self._body_flag) == 0:
+            return
+        bad = np.flatnonzero(self._body_flag.to_numpy())
+        names = ", ".join(repr(self.model.bodies[i].name) for i in bad)
+        raise SimulationError(f"non-finite positions or velocities in body {names} after step "
+                              f"{self.step_count}; the state was not written out")
+
+    # -- internals ----------------------------------------------------------------------------------------
+
+    def _elastic(self, control: Control, x) -> None:
+        fk.elastic_tet_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_f, self._tet_force)
+        fk.gather_vertex_forces(self.model, self._tet_force, self._force)
+
+    def _apply(self, control: Control, x, vector, h: float, out) -> None:
+        fk.damping_tet_forces(self.model, control, x, vector, self._tet_u, self._tet_v, self._tet_f,
+                              self._tet_force)
+        sk.system_apply(self.model, control, self._tet_force, vector, h, out)
+
+    def _solve_damping(self, control: Control, x, guess, h: float) -> int:
+        """Solve (M - h D(x)) w = rhs into self._w, per body; returns the iteration count."""
+        m = self.model
+        sk.set_initial_guess(control, guess, self._w)
+        self._apply(control, x, self._w, h, self._ap)
+        sk.cg_start(m, control, self._rhs, self._ap, self._w, self._r, self._z, self._p, self.cg_tolerance,
+                    self._cg_floor, self._chunk, self._body_rz, self._body_threshold, self._body_active)
+        if not np.any(self._body_active.to_numpy()):
+            return 0
+        for iteration in range(1, self.cg_max_iterations + 1):
+            self._apply(control, x, self._p, h, self._ap)
+            sk.cg_alpha(m, self._p, self._ap, self._chunk, self._body_rz, self._body_active, self._body_alpha)
+            active = sk.cg_update(m, control, self._p, self._ap, self._w, self._r, self._z, self._chunk,
+                                  self._body_rz, self._body_threshold, self._body_active, self._body_alpha)
+            if active == 0:
+                return iteration
+        return self.cg_max_iterations

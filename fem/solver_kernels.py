@@ -1,0 +1,180 @@
+"""Vertex-level kernels of the Newmark step: right-hand sides, the matrix-free damping CG, updates.
+
+The damping systems (M - h D) w = rhs are block diagonal over bodies, so CG runs per body: every body has its
+own alpha, beta and convergence flag, and its dot products are fixed-order sums (serial inside chunks of
+at most ``REDUCTION_CHUNK`` vertices, then serial over the body's chunks). A body therefore takes the same
+iterations and gives the same bits whether it is alone in the arena or with others, on any thread count.
+Pinned (kinematic) vertices are held at their prescribed velocity and removed from the residual.
+"""
+
+
+import taichi as ti
+
+vec3 = ti.types.vector(3, float)
+
+
+@ti.kernel
+def system_apply(model: ti.template(), control: ti.template(), tet_force: ti.template(), p: ti.template(),
+                 h: float, out: ti.template()):
+    """out = M p - h D p (D p gathered from ``tet_force``), zero on pinned vertices."""
+    for i in out:
+        total = ti.Vector([0.0, 0.0, 0.0])
+        for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
+            entry = model.vertex_incidence_entries[e]
+            total += tet_force[entry // 4, entry % 4]
+        value = model.vertex_mass[i] * p[i] - h * total
+        if control.vertex_pinned[i] != 0:
+            value = ti.Vector([0.0, 0.0, 0.0])
+        out[i] = value
+
+
+@ti.func
+def _chunk_dot(model: ti.template(), a: ti.template(), b: ti.template(), inverse_mass: ti.template(),
+               chunk_out: ti.template()):
+    for c in model.chunk_start:
+        s = 0.0
+        for i in range(model.chunk_start[c], model.chunk_end[c]):
+            term = a[i].dot(b[i])
+            if ti.static(inverse_mass):
+                term /= model.vertex_mass[i]
+            s += term
+        chunk_out[c] = s
+
+
+@ti.func
+def _body_sum(model: ti.template(), chunk_out: ti.template(), body):
+    s = 0.0
+    for c in range(model.body_chunk_start[body], model.body_chunk_start[body + 1]):
+        s += chunk_out[c]
+    return s
+
+
+@ti.kernel
+def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template(), force: ti.template(),
+                  gravity: vec3, h: float, rhs: ti.template()):
+    """rhs = M v + h (f_elastic + M (g + a_body))."""
+    for i in rhs:
+        m = model.vertex_mass[i]
+        acc = gravity + control.body_acceleration[model.vertex_body[i]]
+        rhs[i] = m * v[i] + h * (force[i] + m * acc)
+
+
+@ti.kernel
+def cg_start(model: ti.template(), control: ti.template(), rhs: ti.template(), applied: ti.template(),
+             w: ti.template(), r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float,
+             floor: float,
+             chunk_out: ti.template(), body_rz: ti.template(), body_threshold: ti.template(),
+             body_active: ti.template()):
+    """r = rhs - A w (w holds the initial guess), z = p = M^-1 r; per-body thresholds and active flags.
+
+    tolerance: relative reduction of the residual. floor: residual relative to the right-hand side below
+    which round-off dominates (a few machine epsilons).
+    """
+    for i in r:
+        res = rhs[i] - applied[i]
+        if control.vertex_pinned[i] != 0:
+            res = ti.Vector([0.0, 0.0, 0.0])
+        r[i] = res
+        z[i] = res / model.vertex_mass[i]
+        p[i] = res / model.vertex_mass[i]
+    _chunk_dot(model, rhs, rhs, True, chunk_out)
+    for b in body_threshold:
+        body_threshold[b] = _body_sum(model, chunk_out, b)
+    _chunk_dot(model, r, z, False, chunk_out)
+    for b in body_rz:
+        rz = _body_sum(model, chunk_out, b)
+        # Converged when the residual (mass norm) fell by ``tolerance`` from its start, or reached the
+        # round-off floor of the right-hand side; both are per body.
+        body_threshold[b] = ti.max(tolerance * tolerance * rz, floor * floor * body_threshold[b])
+        body_rz[b] = rz
+        body_active[b] = 1 if rz > body_threshold[b] else 0
+
+
+@ti.kernel
+def cg_alpha(model: ti.template(), p: ti.template(), ap: ti.template(), chunk_out: ti.template(),
+             body_rz: ti.template(), body_active: ti.template(), body_alpha: ti.template()):
+    _chunk_dot(model, p, ap, False, chunk_out)
+    for b in body_alpha:
+        pap = _body_sum(model, chunk_out, b)
+        alpha = 0.0
+        if body_active[b] != 0 and pap > 0.0:
+            alpha = body_rz[b] / pap
+        body_alpha[b] = alpha
+
+
+@ti.kernel
+def cg_update(model: ti.template(), control: ti.template(), p: ti.template(), ap: ti.template(),
+              w: ti.template(), r: ti.template(), z: ti.template(), chunk_out: ti.template(),
+              body_rz: ti.template(), body_threshold: ti.template(), body_active: ti.template(),
+              body_alpha: ti.template()) -> ti.i32:
+    """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p; returns the number of active bodies."""
+    for i in w:
+        alpha = body_alpha[model.vertex_body[i]]
+        w[i] += alpha * p[i]
+        r[i] -= alpha * ap[i]
+        z[i] = r[i] / model.vertex_mass[i]
+    _chunk_dot(model, r, z, False, chunk_out)
+    for b in body_rz:
+        rz_new = _body_sum(model, chunk_out, b)
+        beta = 0.0
+        if body_active[b] != 0:
+            if body_rz[b] > 0.0:
+                beta = rz_new / body_rz[b]
+            body_rz[b] = rz_new
+            body_active[b] = 1 if rz_new > body_threshold[b] else 0
+        body_alpha[b] = beta  # reused as beta for the direction update below
+    for i in p:
+        b = model.vertex_body[i]
+        if body_active[b] != 0:
+            p[i] = z[i] + body_alpha[b] * p[i]
+    active = 0
+    for b in body_active:
+        active += body_active[b]  # integer sum: exact in any order
+    return active
+
+
+@ti.kernel
+def set_initial_guess(control: ti.template(), guess: ti.template(), w: ti.template()):
+    for i in w:
+        value = guess[i]
+        if control.vertex_pinned[i] != 0:
+            value = control.vertex_pin_velocity[i]
+        w[i] = value
+
+
+@ti.kernel
+def advance_positions(x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template(),
+                      x_mid: ti.template()):
+    """x_out = x0 + dt w and the midpoint (x0 + x_out) / 2."""
+    for i in x_out:
+        x1 = x0[i] + dt * w[i]
+        x_out[i] = x1
+        x_mid[i] = 0.5 * (x0[i] + x1)
+
+
+@ti.kernel
+def finish_velocities(control: ti.template(), v0: ti.template(), w: ti.template(), v_out: ti.template()):
+    """Trapezoidal velocity v_out = 2 w - v0; pinned vertices take their prescribed velocity."""
+    for i in v_out:
+        value = 2.0 * w[i] - v0[i]
+        if control.vertex_pinned[i] != 0:
+            value = control.vertex_pin_velocity[i]
+        v_out[i] = value
+
+
+@ti.kernel
+def find_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), body_flag: ti.template()) -> ti.i32:
+    """body_flag[b] = 1 where a position or velocity of body b is NaN or infinite; returns the count."""
+    for b in body_flag:
+        body_flag[b] = 0
+    for i in x:
+        bad = 0
+        for k in ti.static(range(3)):
+            if not (ti.abs(x[i][k]) < 1e30 and ti.abs(v[i][k]) < 1e30):
+                bad = 1
+        if bad:
+            ti.atomic_max(body_flag[model.vertex_body[i]], 1)
+    total = 0
+    for b in body_flag:
+        total += body_flag[b]
+    return total
