@@ -47,12 +47,15 @@ class ModelBuilder:
         self._bodies: list[tuple[TetMesh, Material, str, float, str, np.ndarray]] = []
 
     def add_body(self, mesh: TetMesh, material: Material, *, name: str | None = None, damping: float = 0.0,
-                 damping_model: str = "diagonal", positions: np.ndarray | None = None) -> int:
+                 damping_model: str = "green", positions: np.ndarray | None = None) -> int:
         """Add one body; returns its index.
 
         mesh: rest shape. material: elastic model and density. damping: Rayleigh coefficient k_R [s]
-        (damping stress 2 k_R mu eps_dot + k_R lam tr(eps_dot) I). damping_model: "diagonal" (strain rate in
-        the SVD frame, PhysBAM) or "green" (Green strain rate, exactly zero for rigid spin). positions:
+        (damping stress 2 k_R mu eps_dot + k_R lam tr(eps_dot) I). damping_model: "green" (default: Green
+        strain rate; zero for rigid spin at any deformation and free of net torque, so it conserves angular
+        momentum) or "diagonal" (strain rate in the SVD frame, PhysBAM; it damps the spin of deformed flesh and
+        its forces carry a net torque when tets are deformed). Both equal k_R times the linear stiffness at
+        rest. positions:
         initial positions [m], shape (vertex_count, 3); default the rest vertices.
         """
         name = name if name is not None else f"body{len(self._bodies)}"
