@@ -22,6 +22,7 @@ import numpy as np
 import taichi as ti
 
 from . import backend
+from . import contact_kernels as ck
 from . import force_kernels as fk
 from . import solver_kernels as sk
 from .model import Control, Model, State
@@ -29,6 +30,25 @@ from .model import Control, Model, State
 
 class SimulationError(RuntimeError):
     """The state became non-finite; the message names the bodies and the step."""
+
+
+@ti.data_oriented
+class VertexConstraints:
+    """Per-vertex velocity constraints of the current substep (solver scratch; :mod:`fem.contact_kernels`).
+
+    Colliders fill contacts through ``detect``: for a vertex with ``kind == 0`` they may set kind 2, the
+    outward unit ``normal``, the prescribed normal velocity as the vector ``velocity`` (normal * speed [m/s]),
+    the Coulomb ``friction`` coefficient and the touched surface's ``surface_velocity`` [m/s].
+    """
+
+    def __init__(self, vertex_count: int):
+        self.kind = ti.field(ti.i32, vertex_count)
+        self.normal = ti.Vector.field(3, float, vertex_count)
+        self.velocity = ti.Vector.field(3, float, vertex_count)
+        self.friction = ti.field(float, vertex_count)
+        self.surface_velocity = ti.Vector.field(3, float, vertex_count)
+        self.impulse = ti.field(float, vertex_count)
+        self.contact = ti.field(ti.i32, vertex_count)
 
 
 class Solver:
@@ -75,26 +95,55 @@ class Solver:
         self._body_alpha = ti.field(float, B)
         self._body_active = ti.field(ti.i32, B)
         self._body_flag = ti.field(ti.i32, B)
+        self._constraints = VertexConstraints(V)
+        #: Vertices in contact during the last substep.
+        self.contact_count = 0
 
     # -- public API ---------------------------------------------------------------------------------------
 
-    def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
-        """Advance one substep of ``dt`` [s] from ``state_in`` into ``state_out`` (may be the same object)."""
+    def step(self, state_in: State, state_out: State, control: Control, dt: float, *, colliders=()) -> None:
+        """Advance one substep of ``dt`` [s] from ``state_in`` into ``state_out`` (may be the same object).
+
+        colliders: objects with ``detect(model, constraints, x, w, dt)`` that mark the vertices whose
+        predicted positions x + dt w reach them (:class:`VertexConstraints`), e.g.
+        :class:`collision.ColliderPlane`. The solver enforces the contacts and friction.
+        """
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"Solver.step: dt must be finite and > 0, got {dt}")
         m, h = self.model, 0.5 * dt
         g = ti.Vector(list(self.gravity))
-        # Position update at x^n.
+        cons = self._constraints
+        ck.load_pins(control, cons)
+        # Position update at x^n; contacts found on the predicted positions enter the damping solve as
+        # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x)
         sk.half_step_rhs(m, control, state_in.v, self._force, g, h, self._rhs)
         it_pos = self._solve_damping(control, state_in.x, state_in.v, h)
+        contacts = 0
+        for collider in colliders:
+            collider.detect(m, cons, state_in.x, self._w, dt)
+        if colliders:
+            contacts = ck.count_contacts(cons)
+        if contacts:
+            it_pos += self._solve_damping(control, state_in.x, self._w, h)
+            self._apply(control, state_in.x, self._w, h, self._ap, filtered=False)
+            ck.contact_impulses(m, cons, self._rhs, self._ap)
+            if ck.friction_position(cons, self._w):
+                it_pos += self._solve_damping(control, state_in.x, self._w, h)
         sk.advance_positions(state_in.x, self._w, dt, self._x_new, self._x_mid)
         # Velocity update at the midpoint.
         self._elastic(control, self._x_mid)
         sk.half_step_rhs(m, control, state_in.v, self._force, g, h, self._rhs)
+        if contacts:
+            ck.velocity_constraints(control, cons, state_in.v)
         it_vel = self._solve_damping(control, self._x_mid, self._w, h)
         sk.finish_velocities(control, state_in.v, self._w, state_out.v)
+        if contacts:
+            self._apply(control, self._x_mid, self._w, h, self._ap, filtered=False)
+            ck.contact_impulses(m, cons, self._rhs, self._ap)
+            ck.friction_velocity(control, cons, state_out.v)
         state_out.x.copy_from(self._x_new)
+        self.contact_count = int(contacts)
         self.step_count += 1
         self.last_cg_iterations = (it_pos, it_vel)
         self.check_finite(state_out)
@@ -107,7 +156,7 @@ class Solver:
             dt = min(dt, self.max_strain_per_step / rate)
         return dt
 
-    def advance(self, state: State, control: Control, duration: float) -> int:
+    def advance(self, state: State, control: Control, duration: float, *, colliders=()) -> int:
         """Advance ``state`` in place by ``duration`` [s] in equal substeps; returns the substep count.
 
         The count is chosen once from :meth:`stable_dt` at the start, so a given state and duration always
@@ -118,7 +167,7 @@ class Solver:
         substeps = max(1, math.ceil(duration / self.stable_dt(state, control) - 1e-9))
         dt = duration / substeps
         for _ in range(substeps):
-            self.step(state, state, control, dt)
+            self.step(state, state, control, dt, colliders=colliders)
         return substeps
 
     def forces(self, state: State, control: Control) -> np.ndarray:
@@ -178,24 +227,25 @@ class Solver:
         fk.elastic_tet_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_f, self._tet_force)
         fk.gather_vertex_forces(self.model, self._tet_force, self._force)
 
-    def _apply(self, control: Control, x, vector, h: float, out) -> None:
+    def _apply(self, control: Control, x, vector, h: float, out, *, filtered: bool = True) -> None:
         fk.damping_tet_forces(self.model, control, x, vector, self._tet_u, self._tet_v, self._tet_f,
                               self._tet_force)
-        sk.system_apply(self.model, control, self._tet_force, vector, h, out)
+        sk.system_apply(self.model, self._constraints, self._tet_force, vector, h, out, filtered)
 
     def _solve_damping(self, control: Control, x, guess, h: float) -> int:
-        """Solve (M - h D(x)) w = rhs into self._w, per body; returns the iteration count."""
+        """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body; returns the
+        iteration count."""
         m = self.model
-        sk.set_initial_guess(control, guess, self._w)
+        sk.set_initial_guess(self._constraints, guess, self._w)
         self._apply(control, x, self._w, h, self._ap)
-        sk.cg_start(m, control, self._rhs, self._ap, self._w, self._r, self._z, self._p, self.cg_tolerance,
+        sk.cg_start(m, self._constraints, self._rhs, self._ap, self._w, self._r, self._z, self._p, self.cg_tolerance,
                     self._cg_floor, self._chunk, self._body_rz, self._body_threshold, self._body_active)
         if not np.any(self._body_active.to_numpy()):
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):
             self._apply(control, x, self._p, h, self._ap)
             sk.cg_alpha(m, self._p, self._ap, self._chunk, self._body_rz, self._body_active, self._body_alpha)
-            active = sk.cg_update(m, control, self._p, self._ap, self._w, self._r, self._z, self._chunk,
+            active = sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._chunk,
                                   self._body_rz, self._body_threshold, self._body_active, self._body_alpha)
             if active == 0:
                 return iteration

@@ -4,27 +4,29 @@ The damping systems (M - h D) w = rhs are block diagonal over bodies, so CG runs
 own alpha, beta and convergence flag, and its dot products are fixed-order sums (serial inside chunks of
 at most ``REDUCTION_CHUNK`` vertices, then serial over the body's chunks). A body therefore takes the same
 iterations and gives the same bits whether it is alone in the arena or with others, on any thread count.
-Pinned (kinematic) vertices are held at their prescribed velocity and removed from the residual.
+Constrained vertices (pins, contacts: :mod:`fem.contact_kernels`) keep their prescribed velocity components;
+the residual and search directions are filtered by the per-vertex projection.
 """
 
-
 import taichi as ti
+
+from .contact_kernels import KIND_FULL, KIND_NORMAL, project
 
 vec3 = ti.types.vector(3, float)
 
 
 @ti.kernel
-def system_apply(model: ti.template(), control: ti.template(), tet_force: ti.template(), p: ti.template(),
-                 h: float, out: ti.template()):
-    """out = M p - h D p (D p gathered from ``tet_force``), zero on pinned vertices."""
+def system_apply(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
+                 h: float, out: ti.template(), filtered: ti.template()):
+    """out = M p - h D p (D p gathered from ``tet_force``), filtered by the constraints if ``filtered``."""
     for i in out:
         total = ti.Vector([0.0, 0.0, 0.0])
         for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_entries[e]
             total += tet_force[entry // 4, entry % 4]
         value = model.vertex_mass[i] * p[i] - h * total
-        if control.vertex_pinned[i] != 0:
-            value = ti.Vector([0.0, 0.0, 0.0])
+        if ti.static(filtered):
+            value = project(cons, i, value)
         out[i] = value
 
 
@@ -60,7 +62,7 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
 
 
 @ti.kernel
-def cg_start(model: ti.template(), control: ti.template(), rhs: ti.template(), applied: ti.template(),
+def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template(),
              w: ti.template(), r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float,
              floor: float,
              chunk_out: ti.template(), body_rz: ti.template(), body_threshold: ti.template(),
@@ -71,9 +73,7 @@ def cg_start(model: ti.template(), control: ti.template(), rhs: ti.template(), a
     which round-off dominates (a few machine epsilons).
     """
     for i in r:
-        res = rhs[i] - applied[i]
-        if control.vertex_pinned[i] != 0:
-            res = ti.Vector([0.0, 0.0, 0.0])
+        res = project(cons, i, rhs[i] - applied[i])
         r[i] = res
         z[i] = res / model.vertex_mass[i]
         p[i] = res / model.vertex_mass[i]
@@ -103,7 +103,7 @@ def cg_alpha(model: ti.template(), p: ti.template(), ap: ti.template(), chunk_ou
 
 
 @ti.kernel
-def cg_update(model: ti.template(), control: ti.template(), p: ti.template(), ap: ti.template(),
+def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(),
               w: ti.template(), r: ti.template(), z: ti.template(), chunk_out: ti.template(),
               body_rz: ti.template(), body_threshold: ti.template(), body_active: ti.template(),
               body_alpha: ti.template()) -> ti.i32:
@@ -134,11 +134,16 @@ def cg_update(model: ti.template(), control: ti.template(), p: ti.template(), ap
 
 
 @ti.kernel
-def set_initial_guess(control: ti.template(), guess: ti.template(), w: ti.template()):
+def set_initial_guess(cons: ti.template(), guess: ti.template(), w: ti.template()):
+    """w = guess with the constrained velocity components replaced by their prescribed values."""
     for i in w:
         value = guess[i]
-        if control.vertex_pinned[i] != 0:
-            value = control.vertex_pin_velocity[i]
+        kind = cons.kind[i]
+        if kind == KIND_FULL:
+            value = cons.velocity[i]
+        elif kind == KIND_NORMAL:
+            n = cons.normal[i]
+            value = value - n.dot(value) * n + cons.velocity[i]
         w[i] = value
 
 

@@ -1,0 +1,122 @@
+"""Per-vertex velocity constraints of one substep: pins, and unilateral contacts with Coulomb friction.
+
+Kinds: 0 free, 1 fully prescribed velocity (pins, sticking contacts), 2 prescribed normal velocity only
+(sliding contacts; the tangential velocity stays free in the damping solve). The CG works on the filtered
+system S (M - h D) S (Baraff and Witkin 1998), S_i = I, 0 or I - n n^T.
+
+Friction uses the normal constraint impulse: the normal component of A w - rhs (what the filter removed from
+the residual), divided by the vertex mass, is the normal velocity change dv_n the contact supplied. If the
+tangential velocity relative to the surface is at most mu dv_n the vertex sticks (static friction), else it
+loses mu dv_n of it (kinetic friction). The position update works on v^{n+1/2} (a half step of momentum);
+the velocity update on v^{n+1} (a full step, so twice the half-step impulse).
+"""
+
+import taichi as ti
+
+KIND_FREE = 0
+KIND_FULL = 1
+KIND_NORMAL = 2
+
+
+@ti.func
+def project(cons: ti.template(), i, r):
+    """S_i r: the part of a residual or search direction the constraint of vertex i leaves free."""
+    kind = cons.kind[i]
+    result = r
+    if kind == KIND_FULL:
+        result = ti.Vector([0.0, 0.0, 0.0])
+    elif kind == KIND_NORMAL:
+        n = cons.normal[i]
+        result = r - n.dot(r) * n
+    return result
+
+
+@ti.kernel
+def load_pins(control: ti.template(), cons: ti.template()):
+    for i in cons.kind:
+        kind = KIND_FREE
+        if control.vertex_pinned[i] != 0:
+            kind = KIND_FULL
+        cons.kind[i] = kind
+        cons.velocity[i] = control.vertex_pin_velocity[i]
+        cons.contact[i] = 0
+        cons.impulse[i] = 0.0
+
+
+@ti.kernel
+def count_contacts(cons: ti.template()) -> ti.i32:
+    total = 0
+    for i in cons.kind:
+        if cons.kind[i] == KIND_NORMAL:
+            total += 1
+    return total
+
+
+@ti.kernel
+def contact_impulses(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template()):
+    """impulse = n . (A w - rhs) / m [m/s] for normal-constrained vertices: the constraint supplies the
+    momentum c with A w = rhs + c, so n . c > 0 when the surface pushes the vertex out."""
+    for i in cons.kind:
+        if cons.kind[i] == KIND_NORMAL:
+            cons.impulse[i] = cons.normal[i].dot(applied[i] - rhs[i]) / model.vertex_mass[i]
+
+
+@ti.func
+def _tangential(cons: ti.template(), i, v):
+    rel = v - cons.surface_velocity[i]
+    n = cons.normal[i]
+    return rel - n.dot(rel) * n
+
+
+@ti.kernel
+def friction_position(cons: ti.template(), w: ti.template()) -> ti.i32:
+    """Coulomb friction on v^{n+1/2}; sticking vertices become fully constrained. Returns their count."""
+    sticking = 0
+    for i in cons.kind:
+        if cons.kind[i] == KIND_NORMAL:
+            vt = _tangential(cons, i, w[i])
+            speed = vt.norm()
+            budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+            if speed <= budget:
+                w[i] -= vt
+                cons.kind[i] = KIND_FULL
+                cons.velocity[i] = w[i]
+                cons.contact[i] = 2
+                sticking += 1
+            else:
+                w[i] -= vt * (budget / speed)
+                cons.contact[i] = 1
+    return sticking
+
+
+@ti.kernel
+def velocity_constraints(control: ti.template(), cons: ti.template(), v0: ti.template()):
+    """Constraints of the velocity update from the contacts of the position update.
+
+    A sticking vertex ends the step at the surface velocity; a sliding one at the surface's normal velocity.
+    The solve is for w = (v^n + v^{n+1}) / 2, so the prescribed w is the mean of v^n and that velocity.
+    """
+    for i in cons.kind:
+        if control.vertex_pinned[i] == 0 and cons.contact[i] != 0:
+            target = 0.5 * (v0[i] + cons.surface_velocity[i])
+            if cons.contact[i] == 2:
+                cons.kind[i] = KIND_FULL
+                cons.velocity[i] = target
+            else:
+                n = cons.normal[i]
+                cons.kind[i] = KIND_NORMAL
+                cons.velocity[i] = n.dot(target) * n
+
+
+@ti.kernel
+def friction_velocity(control: ti.template(), cons: ti.template(), v: ti.template()):
+    """Kinetic or static friction on v^{n+1} of the sliding vertices (full-step impulse 2 * half-step)."""
+    for i in cons.kind:
+        if control.vertex_pinned[i] == 0 and cons.kind[i] == KIND_NORMAL:
+            vt = _tangential(cons, i, v[i])
+            speed = vt.norm()
+            budget = 2.0 * cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+            if speed <= budget:
+                v[i] -= vt
+            else:
+                v[i] -= vt * (budget / speed)
