@@ -41,8 +41,8 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
          debug: bool = False, quiet: bool = True) -> BackendConfig:
     """Initialise Taichi once per process.
 
-    Calling it again with the same settings is a no-op; different settings raise, because fields already
-    allocated would silently keep the old precision.
+    Calling it again with the same settings (or ``threads=None``) is a no-op; different settings raise,
+    because fields already allocated would silently keep the old precision.
 
     arch: "cpu" (default) or "cuda". precision: "f32" or "f64". threads: CPU thread count; results are
     bitwise reproducible for a fixed count. quiet: keep Taichi's banner off stdout.
@@ -56,7 +56,7 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
         raise ValueError(f"backend threads: expected a positive integer or None, got {threads!r}")
     wanted = BackendConfig(arch, precision, threads)
     if _config is not None:
-        if _config != wanted:
+        if (_config.arch, _config.precision) != (arch, precision) or threads not in (None, _config.threads):
             raise RuntimeError(f"taichi is already initialised with {_config}; cannot switch to {wanted} "
                                "in the same process")
         return _config
@@ -71,6 +71,13 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
         ti.init(**kwargs)
     _config = wanted
     return _config
+
+
+def to_real(array) -> "np.ndarray":
+    """``array`` as a contiguous numpy array of the kernel precision (for ``field.from_numpy``)."""
+    import numpy as np
+
+    return np.ascontiguousarray(array, dtype=np.float64 if real == ti.f64 else np.float32)
 
 
 def config() -> BackendConfig:

@@ -40,9 +40,9 @@ def _store_corner_forces(tet_force: ti.template(), i_tet, G):
 
 @ti.kernel
 def elastic_tet_forces(model: ti.template(), control: ti.template(), x: ti.template(),
-                       tet_u: ti.template(), tet_v: ti.template(), tet_f: ti.template(),
-                       tet_force: ti.template()):
-    """SVD and elastic corner forces of every tet at positions ``x``; keeps U, V, F for damping."""
+                       tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+    """SVD and elastic corner forces of every tet at positions ``x``; keeps U, V where diagonal damping
+    needs them."""
     for t in model.tet_indices:
         idx = model.tet_indices[t]
         B = model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
@@ -52,18 +52,17 @@ def elastic_tet_forces(model: ti.template(), control: ti.template(), x: ti.templ
         p_hat = principal_stress(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
         P = U @ ti.Matrix([[p_hat[0], 0.0, 0.0], [0.0, p_hat[1], 0.0], [0.0, 0.0, p_hat[2]]]) @ V.transpose()
         volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
-        tet_u[t] = U
-        tet_v[t] = V
-        tet_f[t] = F
+        if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
+            tet_u[t] = U  # the diagonal damping model works in this frame; Green damping recomputes F
+            tet_v[t] = V
         _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
 
 
 @ti.kernel
 def damping_tet_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
-                       tet_u: ti.template(), tet_v: ti.template(), tet_f: ti.template(),
-                       tet_force: ti.template()):
-    """Corner forces D(x) w of the damping stress for velocities ``w``; U, V, F frozen from the last
-    :func:`elastic_tet_forces` call."""
+                       tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+    """Corner forces D(x) w of the damping stress for velocities ``w`` at positions ``x``; U, V frozen
+    from the last :func:`elastic_tet_forces` call at the same ``x``."""
     for t in model.tet_indices:
         k_r = model.tet_damping[t]
         G = ti.Matrix.zero(float, 3, 3)
@@ -82,7 +81,7 @@ def damping_tet_forces(model: ti.template(), control: ti.template(), x: ti.templ
                 e = 0.5 * (r + r.transpose())
                 P = U @ (2.0 * beta * e + alpha * e.trace() * eye) @ V.transpose()
             else:
-                F = tet_f[t]
+                F = _edge_matrix(x, idx) @ B
                 r = F.transpose() @ f_dot
                 e = 0.5 * (r + r.transpose())
                 P = F @ (2.0 * beta * e + alpha * e.trace() * eye)

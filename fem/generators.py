@@ -137,3 +137,33 @@ def bcc_tet_mesh(cells, spacing, *, origin=(0.0, 0.0, 0.0), name: str = "bcc") -
             tets.append(np.stack([c, f[:, 0], f[:, 2], f[:, 3]], axis=1))
     tets = np.concatenate(tets)
     return TetMesh(vertices, _oriented(vertices, tets), name=name)
+
+
+def implicit_tet_mesh(inside, lower, upper, spacing, *, name: str = "implicit") -> TetMesh:
+    """The tets of a BCC lattice over the box [lower, upper] [m] whose centroids satisfy ``inside``.
+
+    inside: callable taking points (N, 3) [m] and returning a boolean array (N,). spacing: lattice cube edge
+    [m]. The elements keep the BCC quality (dihedrals of 60 and 90 degrees inside); the boundary is a
+    staircase at the lattice scale and features thinner than about ``spacing`` are lost. Vertices used by no
+    kept tet are dropped. A surface-conforming mesher (isosurface stuffing) replaces this for production
+    characters; this one builds test bodies and the demo figure.
+    """
+    lower = _vector3(lower, "lower", "implicit_tet_mesh", positive=False)
+    upper = _vector3(upper, "upper", "implicit_tet_mesh", positive=False)
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise ValueError(f"implicit_tet_mesh: spacing must be a finite number > 0 [m], got {spacing!r}")
+    if not (upper > lower).all():
+        raise ValueError(f"implicit_tet_mesh: upper {upper.tolist()} must exceed lower {lower.tolist()}")
+    cells = tuple(int(np.ceil(e / spacing)) for e in (upper - lower))
+    lattice = bcc_tet_mesh(cells, float(spacing), origin=tuple(lower))
+    centroids = lattice.vertices[lattice.tets].mean(axis=1)
+    keep = np.asarray(inside(centroids), dtype=bool)
+    if keep.shape != (lattice.tet_count,):
+        raise ValueError(f"implicit_tet_mesh: inside() returned shape {keep.shape}, expected "
+                         f"({lattice.tet_count},) booleans")
+    if not keep.any():
+        raise ValueError(f"implicit_tet_mesh {name!r}: no lattice tet lies inside the shape at spacing "
+                         f"{spacing} m; use a smaller spacing or check the bounds")
+    tets = lattice.tets[keep]
+    used, compact = np.unique(tets, return_inverse=True)
+    return TetMesh(lattice.vertices[used], compact.reshape(tets.shape), name=name)

@@ -158,6 +158,7 @@ class Model:
         chunk_start, chunk_end, body_chunk = _chunk_table(self.host_body_vertex_start,
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
+        self.host_chunk_start = chunk_start
 
         V, T, B, C = self.vertex_count, self.tet_count, self.body_count, self.chunk_count
         self.vertex_mass = ti.field(float, V)
@@ -178,17 +179,17 @@ class Model:
         self.body_vertex_start = ti.field(ti.i32, B)
         self.body_vertex_count = ti.field(ti.i32, B)
 
-        self.vertex_mass.from_numpy(self.host_mass)
+        self.vertex_mass.from_numpy(backend.to_real(self.host_mass))
         self.vertex_body.from_numpy(self.host_vertex_body)
         self.vertex_incidence_offsets.from_numpy(self.host_incidence_offsets)
         self.vertex_incidence_entries.from_numpy(self.host_incidence_entries)
         self.tet_indices.from_numpy(self.host_tets)
-        self.tet_rest_inverse.from_numpy(self.host_rest_inverse)
-        self.tet_rest_volume.from_numpy(self.host_rest_volume)
+        self.tet_rest_inverse.from_numpy(backend.to_real(self.host_rest_inverse))
+        self.tet_rest_volume.from_numpy(backend.to_real(self.host_rest_volume))
         self.tet_material_kind.from_numpy(self.host_material_kind)
-        self.tet_material_parameters.from_numpy(self.host_material_parameters)
-        self.tet_lame.from_numpy(self.host_lame)
-        self.tet_damping.from_numpy(self.host_damping)
+        self.tet_material_parameters.from_numpy(backend.to_real(self.host_material_parameters))
+        self.tet_lame.from_numpy(backend.to_real(self.host_lame))
+        self.tet_damping.from_numpy(backend.to_real(self.host_damping))
         self.tet_damping_model.from_numpy(self.host_damping_model)
         self.chunk_start.from_numpy(chunk_start)
         self.chunk_end.from_numpy(chunk_end)
@@ -214,7 +215,7 @@ class Model:
     def state(self) -> "State":
         """A new State at the bodies' initial positions, at rest."""
         s = State(self.vertex_count)
-        s.x.from_numpy(self.host_rest_positions)
+        s.x.from_numpy(backend.to_real(self.host_rest_positions))
         s.v.fill(0.0)
         return s
 
@@ -246,7 +247,7 @@ class State:
             if value.shape != (self.vertex_count, 3) or not np.isfinite(value).all():
                 raise ValueError(f"State.set: {label}: expected finite values of shape "
                                  f"({self.vertex_count}, 3), got shape {value.shape}")
-            field.from_numpy(value)
+            field.from_numpy(backend.to_real(value))
 
     def copy_from(self, other: "State") -> None:
         self.x.copy_from(other.x)
@@ -273,7 +274,7 @@ class Control:
         self.vertex_pin_velocity.fill(0.0)
         self.body_acceleration.fill(0.0)
         eye = np.broadcast_to(np.eye(3), (model.tet_count, 3, 3)).copy()
-        self.tet_rest_stretch_inverse.from_numpy(eye)
+        self.tet_rest_stretch_inverse.from_numpy(backend.to_real(eye))
 
     def pin(self, vertex_indices, *, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make arena vertices kinematic, moving at ``velocity`` [m/s] (one (3,) or (k, 3))."""
@@ -286,12 +287,12 @@ class Control:
         self.vertex_pinned.from_numpy(pinned)
         vel = self.vertex_pin_velocity.to_numpy().astype(np.float64)
         vel[idx] = np.broadcast_to(np.asarray(velocity, np.float64), (idx.size, 3))
-        self.vertex_pin_velocity.from_numpy(vel)
+        self.vertex_pin_velocity.from_numpy(backend.to_real(vel))
 
     def set_body_acceleration(self, i_body: int, acceleration) -> None:
         acc = self.body_acceleration.to_numpy().astype(np.float64)
         acc[i_body] = np.asarray(acceleration, np.float64)
-        self.body_acceleration.from_numpy(acc)
+        self.body_acceleration.from_numpy(backend.to_real(acc))
 
     def set_rest_stretch_inverse(self, values: np.ndarray) -> None:
         """Fp^-1 per tet, shape (tet_count, 3, 3), symmetric positive definite."""
@@ -301,4 +302,4 @@ class Control:
                              f"({self.model.tet_count}, 3, 3), got {values.shape}")
         if (np.linalg.det(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
-        self.tet_rest_stretch_inverse.from_numpy(values)
+        self.tet_rest_stretch_inverse.from_numpy(backend.to_real(values))

@@ -28,6 +28,10 @@ from . import solver_kernels as sk
 from .model import Control, Model, State
 
 
+#: Damping-CG iterations between convergence checks (each check is a host-device wait).
+CG_CHECK_EVERY = 4
+
+
 class SimulationError(RuntimeError):
     """The state became non-finite; the message names the bodies and the step."""
 
@@ -62,9 +66,11 @@ class Solver:
     """
 
     def __init__(self, model: Model, *, gravity=(0.0, -9.81, 0.0), cfl: float = 0.5,
-                 max_strain_per_step: float = 0.1, cg_tolerance: float = 1e-6, cg_max_iterations: int = 200):
-        if not (0.0 < cfl <= 1.0):
-            raise ValueError(f"Solver cfl: expected 0 < cfl <= 1, got {cfl}")
+                 max_strain_per_step: float = 0.1, cg_tolerance: float = 1e-4, cg_max_iterations: int = 200):
+        if not (0.0 < cfl <= 0.9):
+            # Model.cfl_dt (altitude over P-wave speed) overestimates the true explicit limit 2 / omega_max
+            # by up to ~10% on Kuhn meshes (measured), so cfl = 1 can be unstable.
+            raise ValueError(f"Solver cfl: expected 0 < cfl <= 0.9, got {cfl}")
         if not (max_strain_per_step > 0.0):
             raise ValueError(f"Solver max_strain_per_step: expected > 0, got {max_strain_per_step}")
         if not (0.0 < cg_tolerance < 1.0) or cg_max_iterations < 1:
@@ -84,17 +90,17 @@ class Solver:
         vec = lambda: ti.Vector.field(3, float, V)  # noqa: E731 - a local allocation shorthand
         self._tet_u = ti.Matrix.field(3, 3, float, T)
         self._tet_v = ti.Matrix.field(3, 3, float, T)
-        self._tet_f = ti.Matrix.field(3, 3, float, T)
         self._tet_force = ti.Vector.field(3, float, (T, 4))
         self._tet_energy = ti.field(float, T)
         self._force, self._rhs, self._w, self._r, self._z, self._p, self._ap = (vec() for _ in range(7))
         self._x_new, self._x_mid = vec(), vec()
         self._chunk = ti.field(float, C)
+        self._chunk_aux = ti.field(float, C)
+        self._chunk_flag = ti.field(ti.i32, C)
         self._body_rz = ti.field(float, B)
         self._body_threshold = ti.field(float, B)
         self._body_alpha = ti.field(float, B)
         self._body_active = ti.field(ti.i32, B)
-        self._body_flag = ti.field(ti.i32, B)
         self._constraints = VertexConstraints(V)
         #: Vertices in contact during the last substep.
         self.contact_count = 0
@@ -183,7 +189,7 @@ class Solver:
     def damping_forces(self, state: State, control: Control) -> np.ndarray:
         """Damping forces D(x) v [N] at ``state``, shape (vertex_count, 3)."""
         self._elastic(control, state.x)
-        fk.damping_tet_forces(self.model, control, state.x, state.v, self._tet_u, self._tet_v, self._tet_f,
+        fk.damping_tet_forces(self.model, control, state.x, state.v, self._tet_u, self._tet_v,
                               self._tet_force)
         fk.gather_vertex_forces(self.model, self._tet_force, self._force)
         return self._force.to_numpy().astype(np.float64)
@@ -214,9 +220,10 @@ class Solver:
 
     def check_finite(self, state: State) -> None:
         """Raise :class:`SimulationError` if any body has a non-finite position or velocity."""
-        if sk.find_non_finite(self.model, state.x, state.v, self._body_flag) == 0:
+        if sk.count_non_finite(self.model, state.x, state.v, self._chunk_flag) == 0:
             return
-        bad = np.flatnonzero(self._body_flag.to_numpy())
+        chunk_body = np.searchsorted(self.model.host_body_vertex_start, self.model.host_chunk_start, side="right") - 1
+        bad = np.unique(chunk_body[self._chunk_flag.to_numpy() != 0])
         names = ", ".join(repr(self.model.bodies[i].name) for i in bad)
         raise SimulationError(f"non-finite positions or velocities in body {names} after step "
                               f"{self.step_count}; the state was not written out")
@@ -224,11 +231,11 @@ class Solver:
     # -- internals ----------------------------------------------------------------------------------------
 
     def _elastic(self, control: Control, x) -> None:
-        fk.elastic_tet_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_f, self._tet_force)
+        fk.elastic_tet_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_force)
         fk.gather_vertex_forces(self.model, self._tet_force, self._force)
 
     def _apply(self, control: Control, x, vector, h: float, out, *, filtered: bool = True) -> None:
-        fk.damping_tet_forces(self.model, control, x, vector, self._tet_u, self._tet_v, self._tet_f,
+        fk.damping_tet_forces(self.model, control, x, vector, self._tet_u, self._tet_v,
                               self._tet_force)
         sk.system_apply(self.model, self._constraints, self._tet_force, vector, h, out, filtered)
 
@@ -238,15 +245,19 @@ class Solver:
         m = self.model
         sk.set_initial_guess(self._constraints, guess, self._w)
         self._apply(control, x, self._w, h, self._ap)
-        sk.cg_start(m, self._constraints, self._rhs, self._ap, self._w, self._r, self._z, self._p, self.cg_tolerance,
-                    self._cg_floor, self._chunk, self._body_rz, self._body_threshold, self._body_active)
-        if not np.any(self._body_active.to_numpy()):
+        sk.cg_start(m, self._constraints, self._rhs, self._ap, self._r, self._z, self._p, self.cg_tolerance,
+                    self._cg_floor, self._chunk, self._chunk_aux, self._body_rz, self._body_threshold,
+                    self._body_active)
+        if sk.count_active(self._body_active) == 0:
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):
-            self._apply(control, x, self._p, h, self._ap)
-            sk.cg_alpha(m, self._p, self._ap, self._chunk, self._body_rz, self._body_active, self._body_alpha)
-            active = sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._chunk,
-                                  self._body_rz, self._body_threshold, self._body_active, self._body_alpha)
-            if active == 0:
+            fk.damping_tet_forces(m, control, x, self._p, self._tet_u, self._tet_v, self._tet_force)
+            sk.cg_apply_alpha(m, self._constraints, self._tet_force, self._p, h, self._ap, self._chunk,
+                              self._body_rz, self._body_active, self._body_alpha)
+            sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._chunk, self._body_rz,
+                         self._body_threshold, self._body_active, self._body_alpha)
+            # Counting the active bodies waits for the device; bodies that converged are frozen, so checking
+            # only every few iterations changes nothing but the number of waits.
+            if iteration % CG_CHECK_EVERY == 0 and sk.count_active(self._body_active) == 0:
                 return iteration
         return self.cg_max_iterations

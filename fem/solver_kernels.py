@@ -15,32 +15,46 @@ from .contact_kernels import KIND_FULL, KIND_NORMAL, project
 vec3 = ti.types.vector(3, float)
 
 
+@ti.func
+def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(), h,
+                  i, filtered: ti.template()):
+    """(M p - h D p)_i with D p gathered from ``tet_force``; filtered by vertex i's constraint if asked."""
+    total = ti.Vector([0.0, 0.0, 0.0])
+    for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
+        entry = model.vertex_incidence_entries[e]
+        total += tet_force[entry // 4, entry % 4]
+    value = model.vertex_mass[i] * p[i] - h * total
+    if ti.static(filtered):
+        value = project(cons, i, value)
+    return value
+
+
 @ti.kernel
 def system_apply(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
                  h: float, out: ti.template(), filtered: ti.template()):
     """out = M p - h D p (D p gathered from ``tet_force``), filtered by the constraints if ``filtered``."""
     for i in out:
-        total = ti.Vector([0.0, 0.0, 0.0])
-        for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
-            entry = model.vertex_incidence_entries[e]
-            total += tet_force[entry // 4, entry % 4]
-        value = model.vertex_mass[i] * p[i] - h * total
-        if ti.static(filtered):
-            value = project(cons, i, value)
-        out[i] = value
+        out[i] = _apply_vertex(model, cons, tet_force, p, h, i, filtered)
 
 
-@ti.func
-def _chunk_dot(model: ti.template(), a: ti.template(), b: ti.template(), inverse_mass: ti.template(),
-               chunk_out: ti.template()):
+@ti.kernel
+def cg_apply_alpha(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
+                   h: float, ap: ti.template(), chunk_out: ti.template(), body_rz: ti.template(),
+                   body_active: ti.template(), body_alpha: ti.template()):
+    """Ap = S (M - h D) p and alpha = rz / (p . Ap) per body, in one pass over fixed-order chunks."""
     for c in model.chunk_start:
         s = 0.0
         for i in range(model.chunk_start[c], model.chunk_end[c]):
-            term = a[i].dot(b[i])
-            if ti.static(inverse_mass):
-                term /= model.vertex_mass[i]
-            s += term
+            value = _apply_vertex(model, cons, tet_force, p, h, i, True)
+            ap[i] = value
+            s += p[i].dot(value)
         chunk_out[c] = s
+    for b in body_alpha:
+        pap = _body_sum(model, chunk_out, b)
+        alpha = 0.0
+        if body_active[b] != 0 and pap > 0.0:
+            alpha = body_rz[b] / pap
+        body_alpha[b] = alpha
 
 
 @ti.func
@@ -63,57 +77,50 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
 
 @ti.kernel
 def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template(),
-             w: ti.template(), r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float,
-             floor: float,
-             chunk_out: ti.template(), body_rz: ti.template(), body_threshold: ti.template(),
-             body_active: ti.template()):
-    """r = rhs - A w (w holds the initial guess), z = p = M^-1 r; per-body thresholds and active flags.
+             r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float, floor: float,
+             chunk_out: ti.template(), chunk_aux: ti.template(), body_rz: ti.template(),
+             body_threshold: ti.template(), body_active: ti.template()):
+    """r = S (rhs - A w) (``applied`` = A w for the initial guess), z = p = M^-1 r; per-body thresholds.
 
     tolerance: relative reduction of the residual. floor: residual relative to the right-hand side below
     which round-off dominates (a few machine epsilons).
     """
-    for i in r:
-        res = project(cons, i, rhs[i] - applied[i])
-        r[i] = res
-        z[i] = res / model.vertex_mass[i]
-        p[i] = res / model.vertex_mass[i]
-    _chunk_dot(model, rhs, rhs, True, chunk_out)
-    for b in body_threshold:
-        body_threshold[b] = _body_sum(model, chunk_out, b)
-    _chunk_dot(model, r, z, False, chunk_out)
+    for c in model.chunk_start:
+        rz = 0.0
+        bb = 0.0
+        for i in range(model.chunk_start[c], model.chunk_end[c]):
+            res = project(cons, i, rhs[i] - applied[i])
+            zi = res / model.vertex_mass[i]
+            r[i] = res
+            z[i] = zi
+            p[i] = zi
+            rz += res.dot(zi)
+            bb += rhs[i].dot(rhs[i] / model.vertex_mass[i])
+        chunk_out[c] = rz
+        chunk_aux[c] = bb
     for b in body_rz:
         rz = _body_sum(model, chunk_out, b)
         # Converged when the residual (mass norm) fell by ``tolerance`` from its start, or reached the
-        # round-off floor of the right-hand side; both are per body.
-        body_threshold[b] = ti.max(tolerance * tolerance * rz, floor * floor * body_threshold[b])
+        # round-off floor of the right-hand side; both per body.
+        body_threshold[b] = ti.max(tolerance * tolerance * rz, floor * floor * _body_sum(model, chunk_aux, b))
         body_rz[b] = rz
         body_active[b] = 1 if rz > body_threshold[b] else 0
 
 
 @ti.kernel
-def cg_alpha(model: ti.template(), p: ti.template(), ap: ti.template(), chunk_out: ti.template(),
-             body_rz: ti.template(), body_active: ti.template(), body_alpha: ti.template()):
-    _chunk_dot(model, p, ap, False, chunk_out)
-    for b in body_alpha:
-        pap = _body_sum(model, chunk_out, b)
-        alpha = 0.0
-        if body_active[b] != 0 and pap > 0.0:
-            alpha = body_rz[b] / pap
-        body_alpha[b] = alpha
-
-
-@ti.kernel
-def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(),
-              w: ti.template(), r: ti.template(), z: ti.template(), chunk_out: ti.template(),
-              body_rz: ti.template(), body_threshold: ti.template(), body_active: ti.template(),
-              body_alpha: ti.template()) -> ti.i32:
-    """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p; returns the number of active bodies."""
-    for i in w:
-        alpha = body_alpha[model.vertex_body[i]]
-        w[i] += alpha * p[i]
-        r[i] -= alpha * ap[i]
-        z[i] = r[i] / model.vertex_mass[i]
-    _chunk_dot(model, r, z, False, chunk_out)
+def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(), w: ti.template(), r: ti.template(),
+              z: ti.template(), chunk_out: ti.template(), body_rz: ti.template(), body_threshold: ti.template(),
+              body_active: ti.template(), body_alpha: ti.template()):
+    """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p (no return value, so no host wait)."""
+    for c in model.chunk_start:
+        s = 0.0
+        alpha = body_alpha[model.vertex_body[model.chunk_start[c]]]  # a chunk lies inside one body
+        for i in range(model.chunk_start[c], model.chunk_end[c]):
+            w[i] += alpha * p[i]
+            r[i] -= alpha * ap[i]
+            z[i] = r[i] / model.vertex_mass[i]
+            s += r[i].dot(z[i])
+        chunk_out[c] = s
     for b in body_rz:
         rz_new = _body_sum(model, chunk_out, b)
         beta = 0.0
@@ -127,6 +134,10 @@ def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(),
         b = model.vertex_body[i]
         if body_active[b] != 0:
             p[i] = z[i] + body_alpha[b] * p[i]
+
+
+@ti.kernel
+def count_active(body_active: ti.template()) -> ti.i32:
     active = 0
     for b in body_active:
         active += body_active[b]  # integer sum: exact in any order
@@ -167,19 +178,22 @@ def finish_velocities(control: ti.template(), v0: ti.template(), w: ti.template(
         v_out[i] = value
 
 
+@ti.func
+def _finite(value):
+    # Written as a comparison, not isnan/isinf: NaN fails every comparison, and the bound (1e30, finite in f32
+    # too) cannot be folded away by Taichi's no-infinities fast-math flag.
+    return ti.abs(value[0]) < 1e30 and ti.abs(value[1]) < 1e30 and ti.abs(value[2]) < 1e30
+
+
 @ti.kernel
-def find_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), body_flag: ti.template()) -> ti.i32:
-    """body_flag[b] = 1 where a position or velocity of body b is NaN or infinite; returns the count."""
-    for b in body_flag:
-        body_flag[b] = 0
-    for i in x:
-        bad = 0
-        for k in ti.static(range(3)):
-            if not (ti.abs(x[i][k]) < 1e30 and ti.abs(v[i][k]) < 1e30):
-                bad = 1
-        if bad:
-            ti.atomic_max(body_flag[model.vertex_body[i]], 1)
+def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), chunk_flag: ti.template()) -> ti.i32:
+    """chunk_flag[c] = 1 where chunk c holds a NaN or infinite position or velocity; returns how many."""
     total = 0
-    for b in body_flag:
-        total += body_flag[b]
+    for c in model.chunk_start:
+        bad = 0
+        for i in range(model.chunk_start[c], model.chunk_end[c]):
+            if not (_finite(x[i]) and _finite(v[i])):
+                bad = 1
+        chunk_flag[c] = bad
+        total += bad
     return total

@@ -376,3 +376,23 @@ def test_bcc_is_conforming_with_good_angles():
 def test_generator_arguments_are_checked(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_implicit_sphere_volume_converges():
+    from fem.generators import implicit_tet_mesh
+
+    radius = 0.5
+    errors = []
+    for spacing in (0.125, 0.0625):
+        mesh = implicit_tet_mesh(lambda p: np.linalg.norm(p, axis=1) < radius, (-0.6,) * 3, (0.6,) * 3, spacing)
+        assert (mesh.rest_volumes > 0).all() and mesh.reoriented_count == 0
+        assert np.linalg.norm(mesh.vertices, axis=1).max() < radius + spacing
+        errors.append(abs(mesh.total_volume - 4.0 / 3.0 * np.pi * radius ** 3) / (4.0 / 3.0 * np.pi * radius ** 3))
+    assert errors[1] < 0.03 and errors[1] < errors[0]
+
+
+def test_implicit_mesh_rejects_empty_shape():
+    from fem.generators import implicit_tet_mesh
+
+    with pytest.raises(ValueError, match="no lattice tet"):
+        implicit_tet_mesh(lambda p: np.zeros(len(p), bool), (0, 0, 0), (1, 1, 1), 0.25)
