@@ -34,12 +34,10 @@ class ColliderPlane:
 
     def detect(self, model, constraints, x, w, dt: float) -> int:
         """Mark free vertices at ``x`` [m] whose predicted positions x + dt w reach the plane as contacts."""
-        import taichi as ti
-
         from . import plane_kernels as pk
 
-        self.contact_count = int(pk.plane_detect(constraints, x, w, dt, ti.Vector(list(self.point)),
-                                                 ti.Vector(list(self.normal)), self.friction, self.thickness))
+        self.contact_count = int(pk.plane_detect(constraints, x, w, dt, *map(float, self.point),
+                                                 *map(float, self.normal), self.friction, self.thickness))
         return self.contact_count
 
     def signed_distance(self, positions: np.ndarray) -> np.ndarray:

@@ -8,15 +8,16 @@ normal-constrained contact whose prescribed normal velocity puts it exactly at `
 
 import taichi as ti
 
-vec3 = ti.types.vector(3, float)
-
 KIND_FREE = 0
 KIND_NORMAL = 2
 
 
 @ti.kernel
-def plane_detect(cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, point: vec3,
-                 normal: vec3, mu: float, thickness: float) -> ti.i32:
+def plane_detect(cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, px: float, py: float,
+                 pz: float, nx: float, ny: float, nz: float, mu: float, thickness: float) -> ti.i32:
+    # Vectors travel as scalars: a vector annotation fixes its precision at import time.
+    point = ti.Vector([px, py, pz])
+    normal = ti.Vector([nx, ny, nz])
     count = 0
     for i in w:
         if cons.kind[i] == KIND_FREE:

@@ -117,13 +117,13 @@ class Solver:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"Solver.step: dt must be finite and > 0, got {dt}")
         m, h = self.model, 0.5 * dt
-        g = ti.Vector(list(self.gravity))
+        g = tuple(float(c) for c in self.gravity)
         cons = self._constraints
         ck.load_pins(control, cons)
         # Position update at x^n; contacts found on the predicted positions enter the damping solve as
         # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x)
-        sk.half_step_rhs(m, control, state_in.v, self._force, g, h, self._rhs)
+        sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._rhs)
         it_pos = self._solve_damping(control, state_in.x, state_in.v, h)
         contacts = 0
         for collider in colliders:
@@ -139,7 +139,7 @@ class Solver:
         sk.advance_positions(state_in.x, self._w, dt, self._x_new, self._x_mid)
         # Velocity update at the midpoint.
         self._elastic(control, self._x_mid)
-        sk.half_step_rhs(m, control, state_in.v, self._force, g, h, self._rhs)
+        sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._rhs)
         if contacts:
             ck.velocity_constraints(control, cons, state_in.v)
         it_vel = self._solve_damping(control, self._x_mid, self._w, h)

@@ -12,9 +12,6 @@ import taichi as ti
 
 from .contact_kernels import KIND_FULL, KIND_NORMAL, project
 
-vec3 = ti.types.vector(3, float)
-
-
 @ti.func
 def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(), h,
                   i, filtered: ti.template()):
@@ -67,11 +64,15 @@ def _body_sum(model: ti.template(), chunk_out: ti.template(), body):
 
 @ti.kernel
 def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template(), force: ti.template(),
-                  gravity: vec3, h: float, rhs: ti.template()):
-    """rhs = M v + h (f_elastic + M (g + a_body))."""
+                  gx: float, gy: float, gz: float, h: float, rhs: ti.template()):
+    """rhs = M v + h (f_elastic + M (g + a_body)), gravity g = (gx, gy, gz) [m/s^2].
+
+    Vectors are passed as scalars on purpose: a ``ti.types.vector(3, float)`` annotation fixes its precision
+    when the module is imported, so importing before ``backend.init`` would silently pass float32.
+    """
     for i in rhs:
         m = model.vertex_mass[i]
-        acc = gravity + control.body_acceleration[model.vertex_body[i]]
+        acc = ti.Vector([gx, gy, gz]) + control.body_acceleration[model.vertex_body[i]]
         rhs[i] = m * v[i] + h * (force[i] + m * acc)
 
 

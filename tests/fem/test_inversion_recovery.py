@@ -55,6 +55,12 @@ def _recover(material, names, seconds):
     return results
 
 
+def _assert_recovered(results):
+    for name, (inverted, strain) in results.items():
+        assert inverted == 0, f"{name}: {inverted} tets still inverted"
+        assert strain < 1e-3, f"{name}: max |F^T F - I| = {strain:.2e}"
+
+
 def test_start_states_are_degenerate():
     """The four start states really are flat, collapsed, tangled and fully inverted."""
     starts = _starts(["flattened", "point", "scattered", "mirrored"])
@@ -70,10 +76,7 @@ def test_start_states_are_degenerate():
     HardeningCorotated(youngs_modulus=1e4, poisson_ratio=0.3),
 ], ids=["corotated", "hardening"])
 def test_corotated_family_recovers_from_everything(taichi_f64, material):
-    results = _recover(material, ["flattened", "point", "scattered", "mirrored"], seconds=8.0)
-    for name, (inverted, strain) in results.items():
-        assert inverted == 0, f"{name}: {inverted} tets still inverted"
-        assert strain < 1e-3, f"{name}: max |F^T F - I| = {strain:.2e}"
+    _assert_recovered(_recover(material, ["flattened", "point", "scattered", "mirrored"], seconds=8.0))
 
 
 @pytest.mark.slow
@@ -82,7 +85,4 @@ def test_corotated_family_recovers_from_everything(taichi_f64, material):
     NeoHookeanExtrapolated(youngs_modulus=1e4, poisson_ratio=0.3),
 ], ids=["stable_neo_hookean", "neo_hookean_extrapolated"])
 def test_smooth_models_recover_from_flat_and_mirror(taichi_f64, material):
-    results = _recover(material, ["flattened", "mirrored"], seconds=8.0)
-    for name, (inverted, strain) in results.items():
-        assert inverted == 0, f"{name}: {inverted} tets still inverted"
-        assert strain < 1e-3, f"{name}: max |F^T F - I| = {strain:.2e}"
+    _assert_recovered(_recover(material, ["flattened", "mirrored"], seconds=8.0))

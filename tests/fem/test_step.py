@@ -258,3 +258,41 @@ def test_advance_respects_cfl_and_strain_rate(taichi_f64):
     a = 50.0
     state.set(velocities=np.stack([a * mesh.vertices[:, 0], 0 * mesh.vertices[:, 0], 0 * mesh.vertices[:, 0]], 1))
     assert solver.stable_dt(state, control) == pytest.approx(min(0.5 * expected, 0.01 / a), rel=1e-9)
+
+
+IMPORT_FIRST = """
+import numpy as np
+import collision, fem.solver  # imported before the backend is initialised, on purpose
+from fem import backend
+backend.init(precision="f64", threads=1)
+from fem.generators import box_tet_mesh
+from fem.materials import Corotated
+from fem.model import ModelBuilder
+mesh = box_tet_mesh((1, 1, 1), (0.1, 0.1, 0.1), origin=(0.0, 1.0, 0.0))
+builder = ModelBuilder()
+builder.add_body(mesh, Corotated(youngs_modulus=1e5, poisson_ratio=0.3))
+model = builder.finalize()
+solver = fem.solver.Solver(model)
+state, control = model.state(), model.control()
+plane = collision.ColliderPlane(point=(0.0, 0.1, 0.0), normal=(0.0, 1.0, 0.0))
+for _ in range(10):
+    solver.step(state, state, control, 1e-3, colliders=[plane])
+t = 1e-2
+print(np.abs(state.positions() - (mesh.vertices + 0.5 * np.array([0.0, -9.81, 0.0]) * t * t)).max())
+"""
+
+
+def test_precision_does_not_depend_on_import_order(tmp_path):
+    """Kernel vector arguments typed at import time would be float32 if the modules were imported before
+    backend.init(precision="f64"); free fall must still be exact to float64 round-off."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    script = tmp_path / "import_first.py"
+    script.write_text(IMPORT_FIRST)
+    done = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": root})
+    assert done.returncode == 0, done.stderr
+    assert float(done.stdout.strip().splitlines()[-1]) < 1e-13
