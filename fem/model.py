@@ -262,6 +262,10 @@ class Control:
     [m/s] and ignore forces. body_acceleration: external acceleration per body [m/s^2] added to gravity,
     shape (body_count, 3). tet_rest_stretch_inverse: Fp^-1 of the rest-state modification (Irving 2004 sec. 6,
     WALL-E rest targeting), shape (tet_count, 3, 3); the identity leaves the rest shape as meshed.
+    Target springs (fem-anchors 2.3), per vertex, for the end of the step: vertex_target_position [m],
+    vertex_target_velocity [m/s], vertex_target_stiffness k [1/s^2] and vertex_target_damping c [1/s], both
+    per unit mass so a spring behaves the same at any mesh resolution; zero (the default) switches a vertex's
+    spring off.
     """
 
     def __init__(self, model: Model):
@@ -270,6 +274,16 @@ class Control:
         self.vertex_pin_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.body_acceleration = ti.Vector.field(3, float, model.body_count)
         self.tet_rest_stretch_inverse = ti.Matrix.field(3, 3, float, model.tet_count)
+        self.vertex_target_position = ti.Vector.field(3, float, model.vertex_count)
+        self.vertex_target_velocity = ti.Vector.field(3, float, model.vertex_count)
+        self.vertex_target_stiffness = ti.field(float, model.vertex_count)
+        self.vertex_target_damping = ti.field(float, model.vertex_count)
+        self.vertex_target_position.fill(0.0)
+        self.vertex_target_velocity.fill(0.0)
+        self.vertex_target_stiffness.fill(0.0)
+        self.vertex_target_damping.fill(0.0)
+        #: True once any target spring gain was set (the step skips the spring pass until then).
+        self.has_targets = False
         self.vertex_pinned.fill(0)
         self.vertex_pin_velocity.fill(0.0)
         self.body_acceleration.fill(0.0)
@@ -303,3 +317,27 @@ class Control:
         if (np.linalg.det(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
         self.tet_rest_stretch_inverse.from_numpy(backend.to_real(values))
+
+    def set_targets(self, *, positions=None, velocities=None, stiffness=None, damping=None) -> None:
+        """Target springs: positions [m] and velocities [m/s] (vertex_count, 3); stiffness [1/s^2] and
+        damping [1/s] per unit mass, scalars or (vertex_count,), finite and >= 0. Omitted ones are kept."""
+        n = self.model.vertex_count
+        for label, value, field, shape in (("positions", positions, self.vertex_target_position, (n, 3)),
+                                           ("velocities", velocities, self.vertex_target_velocity, (n, 3))):
+            if value is None:
+                continue
+            value = np.asarray(value, dtype=np.float64)
+            if value.shape != shape or not np.isfinite(value).all():
+                raise ValueError(f"Control.set_targets: {label}: expected finite values of shape {shape}, "
+                                 f"got shape {value.shape}")
+            field.from_numpy(backend.to_real(value))
+        for label, value, field in (("stiffness", stiffness, self.vertex_target_stiffness),
+                                    ("damping", damping, self.vertex_target_damping)):
+            if value is None:
+                continue
+            value = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,))
+            if not (np.isfinite(value).all() and (value >= 0).all()):
+                raise ValueError(f"Control.set_targets: {label}: expected finite gains >= 0 per unit mass, "
+                                 f"shape () or ({n},)")
+            field.from_numpy(backend.to_real(value.copy()))
+            self.has_targets = self.has_targets or bool(value.any())

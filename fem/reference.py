@@ -52,6 +52,10 @@ class ReferenceArena:
         self.pin_velocity = np.zeros((self.vertex_count, 3), self.dtype)
         self.body_acceleration = np.zeros((len(bodies), 3), self.dtype)
         self.rest_stretch_inverse = np.broadcast_to(np.eye(3, dtype=self.dtype), (self.tet_count, 3, 3)).copy()
+        self.target_position = np.zeros((self.vertex_count, 3), self.dtype)
+        self.target_velocity = np.zeros((self.vertex_count, 3), self.dtype)
+        self.target_stiffness = np.zeros(self.vertex_count, self.dtype)  # [1/s^2] per unit mass
+        self.target_damping = np.zeros(self.vertex_count, self.dtype)  # [1/s] per unit mass
 
     # -- forces ---------------------------------------------------------------------------------------------
 
@@ -174,4 +178,8 @@ class ReferenceArena:
         w, _ = self.solve_damping(frames, rhs, w, h, tolerance=tolerance, max_iterations=max_iterations)
         v_new = 2.0 * w - v
         v_new[self.pinned] = self.pin_velocity[self.pinned]
-        return x_new, v_new
+        # Target springs, backward Euler per vertex split after the step (unpinned vertices only).
+        k, c = self.target_stiffness[:, None], self.target_damping[:, None]
+        force = k * (x_new - self.target_position) + c * (v_new - self.target_velocity)
+        delta = np.where(self.pinned[:, None], 0.0, -dt * force / (1.0 + dt * c + dt * dt * k))
+        return x_new + dt * delta, v_new + delta

@@ -5,7 +5,8 @@ One substep of size dt from (x^n, v^n), as in PhysBAM's NEWMARK_EVOLUTION (fem-a
 1. position update: SVDs at x^n; solve (M - dt/2 D(x^n)) v^{n+1/2} = M v^n + dt/2 f(x^n) by CG;
    x^{n+1} = x^n + dt v^{n+1/2};
 2. velocity update: SVDs at x^{n+1/2} = (x^n + x^{n+1}) / 2; solve
-   (M - dt/2 D) v' = M v^n + dt/2 f(x^{n+1/2}) and set v^{n+1} = 2 v' - v^n (trapezoidal).
+   (M - dt/2 D) v' = M v^n + dt/2 f(x^{n+1/2}) and set v^{n+1} = 2 v' - v^n (trapezoidal);
+3. target springs (Control), split after the step: backward Euler per vertex in closed form.
 
 f is elastic plus gravity plus each body's external acceleration; D is the damping operator of
 :mod:`fem.force_kernels`. Pinned vertices move with their prescribed velocity. After every substep a
@@ -149,6 +150,8 @@ class Solver:
             ck.contact_impulses(m, cons, self._rhs, self._ap)
             ck.friction_velocity(control, cons, state_out.v)
         state_out.x.copy_from(self._x_new)
+        if control.has_targets:
+            sk.target_springs(control, state_out.x, state_out.v, dt)
         self.contact_count = int(contacts)
         self.step_count += 1
         self.last_cg_iterations = (it_pos, it_vel)

@@ -198,3 +198,22 @@ def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), c
         chunk_flag[c] = bad
         total += bad
     return total
+
+
+@ti.kernel
+def target_springs(control: ti.template(), x: ti.template(), v: ti.template(), dt: float):
+    """Backward Euler of each vertex's target spring, split after the Newmark step (fem-anchors 2.3).
+
+    With a = -k (x - x*) - c (v - v*) per unit mass, the change delta = v^{n+1} - v_hat solves
+    delta = dt a(x_hat + dt delta, v_hat + delta) in closed form, so (x, v) <- (x_hat + dt delta,
+    v_hat + delta). Without other forces this is exactly backward Euler, stable for any k, c >= 0; as k grows
+    the vertex lands on its target.
+    """
+    for i in x:
+        k = control.vertex_target_stiffness[i]
+        c = control.vertex_target_damping[i]
+        if control.vertex_pinned[i] == 0 and (k > 0.0 or c > 0.0):
+            force = k * (x[i] - control.vertex_target_position[i]) + c * (v[i] - control.vertex_target_velocity[i])
+            delta = -dt * force / (1.0 + dt * c + dt * dt * k)
+            x[i] += dt * delta
+            v[i] += delta

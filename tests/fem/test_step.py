@@ -78,6 +78,14 @@ def test_step_matches_numpy_twin(taichi_f64):
     stretch += 0.5 * (sym + np.transpose(sym, (0, 2, 1)))
     control.set_rest_stretch_inverse(stretch)
     ref.rest_stretch_inverse[:] = stretch
+    springs = rng.random(model.vertex_count) < 0.3
+    targets = dict(positions=model.host_rest_positions + 0.01 * rng.standard_normal((model.vertex_count, 3)),
+                   velocities=0.1 * rng.standard_normal((model.vertex_count, 3)),
+                   stiffness=np.where(springs, rng.uniform(1e2, 1e6, model.vertex_count), 0.0),
+                   damping=np.where(springs, rng.uniform(0.0, 50.0, model.vertex_count), 0.0))
+    control.set_targets(**targets)
+    ref.target_position[:], ref.target_velocity[:] = targets["positions"], targets["velocities"]
+    ref.target_stiffness[:], ref.target_damping[:] = targets["stiffness"], targets["damping"]
 
     f_ref, _ = ref.elastic_forces(x)
     f_ti = solver.forces(state, control)
