@@ -1,0 +1,84 @@
+"""Rest-state control: the animated pose becomes stress free, the log clamp bounds the rest stretch, and a
+held non-physical pose is matched far better with it than with target springs alone."""
+
+import numpy as np
+import pytest
+
+from fem.generators import box_tet_mesh
+from fem.materials import HardeningCorotated, first_piola
+from fem.rest_state import rest_stretch_inverse
+
+MESH = box_tet_mesh((6, 2, 2), (0.6, 0.2, 0.2), name="bar")
+
+
+def _pose(X, *, squash=0.7, twist=1.2, bend=0.3):
+    """A non-affine map: squash along x, twist about x proportional to x, bend in y."""
+    x = X[:, 0] * squash
+    angle = twist * X[:, 0] / 0.6
+    y0, z0 = X[:, 1] - 0.1, X[:, 2] - 0.1
+    y = np.cos(angle) * y0 - np.sin(angle) * z0 + 0.1 + bend * X[:, 0] ** 2
+    z = np.sin(angle) * y0 + np.cos(angle) * z0 + 0.1
+    return np.column_stack([x, y, z])
+
+
+def test_animated_pose_is_stress_free_without_clamping():
+    pose = _pose(MESH.vertices, squash=0.9, twist=0.5, bend=0.2)
+    fp_inv, inverted = rest_stretch_inverse(MESH, pose, log_clamp=10.0)
+    assert inverted == 0
+    material = HardeningCorotated(youngs_modulus=1e5, poisson_ratio=0.3)
+    F = MESH.deformation_gradients(pose)
+    assert np.abs(first_piola(material, F)).max() > 1e3  # the pose alone is far from stress free
+    P = first_piola(material, F @ fp_inv)
+    assert np.abs(P).max() < 1e-9 * material.youngs_modulus
+    np.testing.assert_allclose(fp_inv, np.transpose(fp_inv, (0, 2, 1)), atol=1e-15)
+
+
+@pytest.mark.parametrize("deviatoric", [False, True])
+def test_log_clamp_bounds_the_rest_stretch(deviatoric):
+    """A pose compressing tets to 1% of their volume: every rest singular value stays in [e^-l, e^l]."""
+    pose = MESH.vertices * np.array([1.0, 0.1, 0.1])
+    log_clamp = np.log(2.0)
+    fp_inv, inverted = rest_stretch_inverse(MESH, pose, log_clamp=log_clamp, deviatoric=deviatoric)
+    assert inverted == 0
+    fp_singular = 1.0 / np.linalg.eigvalsh(fp_inv)
+    assert fp_singular.min() >= np.exp(-log_clamp) * (1 - 1e-12)
+    assert fp_singular.max() <= np.exp(log_clamp) * (1 + 1e-12)
+    assert (np.linalg.det(fp_inv) > 0).all()
+    if deviatoric:  # scaled into the clamp, so the trace of log Fp stays zero: volume kept
+        np.testing.assert_allclose(np.linalg.det(fp_inv), 1.0, rtol=1e-12)
+
+
+def test_inverted_animation_tets_keep_the_meshed_rest_shape():
+    pose = MESH.vertices * np.array([1.0, 1.0, -1.0])
+    fp_inv, inverted = rest_stretch_inverse(MESH, pose)
+    assert inverted == MESH.tet_count
+    np.testing.assert_array_equal(fp_inv, np.broadcast_to(np.eye(3), fp_inv.shape))
+
+
+def test_held_pose_is_matched_with_rest_state_control(taichi_f64):
+    """Springs on the surface only (moderate stiffness), the pose held: with rest-state control the body
+    settles onto the pose (<= 0.1% of its size); without it the elastic forces fight the springs."""
+    from fem.model import ModelBuilder
+    from fem.solver import Solver
+
+    pose = _pose(MESH.vertices)
+    surface = MESH.boundary_vertices
+    size = np.ptp(MESH.vertices, axis=0).max()
+    deviations = {}
+    for use_rest_state in (True, False):
+        builder = ModelBuilder()
+        builder.add_body(MESH, HardeningCorotated(youngs_modulus=5e4, poisson_ratio=0.3), damping=0.01,
+                         positions=pose)
+        model = builder.finalize()
+        solver = Solver(model, gravity=(0.0, 0.0, 0.0))
+        state, control = model.state(), model.control()
+        stiffness = np.zeros(MESH.vertex_count)
+        stiffness[surface] = 400.0  # [1/s^2]: a 20 rad/s spring per unit mass
+        control.set_targets(positions=pose, velocities=np.zeros_like(pose), stiffness=stiffness, damping=20.0)
+        if use_rest_state:
+            control.set_rest_stretch_inverse(rest_stretch_inverse(MESH, pose)[0])
+        for _ in range(24):
+            solver.advance(state, control, 1.0 / 24.0)
+        deviations[use_rest_state] = np.linalg.norm(state.positions()[surface] - pose[surface], axis=1).max()
+    assert deviations[True] <= 1e-3 * size
+    assert deviations[False] > 10.0 * deviations[True]
