@@ -16,6 +16,7 @@ import io
 import os
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
 
 #: Taichi dtype of floating-point fields and kernel math, set by :func:`init` (f64 until then).
@@ -73,10 +74,8 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
     return _config
 
 
-def to_real(array) -> "np.ndarray":
+def to_real(array) -> np.ndarray:
     """``array`` as a contiguous numpy array of the kernel precision (for ``field.from_numpy``)."""
-    import numpy as np
-
     return np.ascontiguousarray(array, dtype=np.float64 if real == ti.f64 else np.float32)
 
 

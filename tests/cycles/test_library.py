@@ -120,7 +120,7 @@ def test_bad_vertex_count_without_manifest(folder):
     write_cycle(folder / "small.npz", make_cycle(vertices, faces, frame_count=2, fps=30.0, loop=True,
                                                  name="small", amplitude=0.1))
     library = CycleLibrary.open(folder, fps=12.0)
-    with pytest.raises(ValueError, match=rf"small\.npz: 12 vertices, expected 42 \(rest\.obj\)"):
+    with pytest.raises(ValueError, match=r"small\.npz: 12 vertices, expected 42 \(rest\.obj\)"):
         library.cycle("small")
 
 

@@ -135,7 +135,6 @@ def test_single_tet_faces_point_out():
 
 
 def test_non_manifold_face_is_an_error():
-    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [1, 1, 1]], dtype=float)
     tets = np.array([[0, 1, 2, 3], [0, 2, 1, 4], [0, 1, 2, 5]])
     with pytest.raises(ValueError, match=r"tets: face \[0, 1, 2\] is shared by 3 tets"):
         boundary_faces(tets)
