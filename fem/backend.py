@@ -84,15 +84,3 @@ def config() -> BackendConfig:
     if _config is None:
         raise RuntimeError("fem.backend.init() must be called before building a Model")
     return _config
-
-
-def is_initialized() -> bool:
-    return _config is not None
-
-
-def cuda_available() -> bool:
-    """True when this Taichi build supports CUDA and a driver is present (does not initialise Taichi)."""
-    try:
-        return bool(ti._lib.core.with_cuda()) and os.path.exists("/dev/nvidiactl")
-    except AttributeError:
-        return False
