@@ -7,8 +7,8 @@ system S (M - h D) S (Baraff and Witkin 1998), S_i = I, 0 or I - n n^T.
 Friction uses the normal constraint impulse: the normal component of A w - rhs (what the filter removed from
 the residual), divided by the vertex mass, is the normal velocity change dv_n the contact supplied. If the
 tangential velocity relative to the surface is at most mu dv_n the vertex sticks (static friction), else it
-loses mu dv_n of it (kinetic friction). The position update works on v^{n+1/2} (a half step of momentum);
-the velocity update on v^{n+1} (a full step, so twice the half-step impulse).
+loses mu dv_n of it (kinetic friction). Both updates are half kicks: the position update from v^n to
+v^{n+1/2}, the velocity update from v^{n+1/2} to v^{n+1}.
 """
 
 import taichi as ti
@@ -90,15 +90,14 @@ def friction_position(cons: ti.template(), w: ti.template()) -> ti.i32:
 
 
 @ti.kernel
-def velocity_constraints(control: ti.template(), cons: ti.template(), v0: ti.template()):
+def velocity_constraints(control: ti.template(), cons: ti.template()):
     """Constraints of the velocity update from the contacts of the position update.
 
     A sticking vertex ends the step at the surface velocity; a sliding one at the surface's normal velocity.
-    The solve is for w = (v^n + v^{n+1}) / 2, so the prescribed w is the mean of v^n and that velocity.
     """
     for i in cons.kind:
         if control.vertex_pinned[i] == 0 and cons.contact[i] != 0:
-            target = 0.5 * (v0[i] + cons.surface_velocity[i])
+            target = cons.surface_velocity[i]
             if cons.contact[i] == 2:
                 cons.kind[i] = KIND_FULL
                 cons.velocity[i] = target
@@ -110,12 +109,12 @@ def velocity_constraints(control: ti.template(), cons: ti.template(), v0: ti.tem
 
 @ti.kernel
 def friction_velocity(control: ti.template(), cons: ti.template(), v: ti.template()):
-    """Kinetic or static friction on v^{n+1} of the sliding vertices (full-step impulse 2 * half-step)."""
+    """Kinetic or static friction on v^{n+1} of the sliding vertices, from the velocity update's impulse."""
     for i in cons.kind:
         if control.vertex_pinned[i] == 0 and cons.kind[i] == KIND_NORMAL:
             vt = _tangential(cons, i, v[i])
             speed = vt.norm()
-            budget = 2.0 * cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+            budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
             if speed <= budget:
                 v[i] -= vt
             else:

@@ -190,7 +190,7 @@ class ReferenceArena:
         return v_new
 
     def step(self, x, v, dt, *, tolerance=1e-6, max_iterations=200, volume: "ReferenceVolume | None" = None):
-        """One Newmark substep (fem-anchors 2.1); returns (x_new, v_new).
+        """One substep of :class:`fem.solver.Solver` (fem-anchors 2.1, velocity update at x^{n+1}); returns (x_new, v_new).
 
         volume: the nodal volume projection (:mod:`fem.volume_reference`) on v^{n+1/2} at x^n and on v^{n+1}
         at x^{n+1}, with pinned and target-spring vertices held, as :class:`fem.solver.Solver` does it.
@@ -198,15 +198,13 @@ class ReferenceArena:
         h = 0.5 * dt
         f, frames = self.elastic_forces(x)
         rhs = self.mass[:, None] * v + h * (f + self._external())
-        w, _ = self.solve_damping(frames, rhs, v, h, tolerance=tolerance, max_iterations=max_iterations)
+        w, _ = self.solve_damping(frames, rhs, rhs / self.mass[:, None], h, tolerance=tolerance, max_iterations=max_iterations)
         if volume is not None:
             w = self._project_volume(volume, x, w, dt, True)
         x_new = x + dt * w
-        x_mid = 0.5 * (x + x_new)
-        f, frames = self.elastic_forces(x_mid)
-        rhs = self.mass[:, None] * v + h * (f + self._external())
-        w, _ = self.solve_damping(frames, rhs, w, h, tolerance=tolerance, max_iterations=max_iterations)
-        v_new = 2.0 * w - v
+        f, frames = self.elastic_forces(x_new)
+        rhs = self.mass[:, None] * w + h * (f + self._external() + self.damping_forces(v - w, frames))
+        v_new, _ = self.solve_damping(frames, rhs, 2.0 * w - v, h, tolerance=tolerance, max_iterations=max_iterations)
         v_new[self.pinned] = self.pin_velocity[self.pinned]
         if volume is not None:
             v_new = self._project_volume(volume, x_new, v_new, dt, False)

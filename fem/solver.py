@@ -4,9 +4,15 @@ One substep of size dt from (x^n, v^n), as in PhysBAM's NEWMARK_EVOLUTION (fem-a
 
 1. position update: SVDs at x^n; solve (M - dt/2 D(x^n)) v^{n+1/2} = M v^n + dt/2 f(x^n) by CG;
    x^{n+1} = x^n + dt v^{n+1/2};
-2. velocity update: SVDs at x^{n+1/2} = (x^n + x^{n+1}) / 2; solve
-   (M - dt/2 D) v' = M v^n + dt/2 f(x^{n+1/2}) and set v^{n+1} = 2 v' - v^n (trapezoidal);
+2. velocity update: SVDs at x^{n+1}; solve
+   (M - dt/2 D(x^{n+1})) v^{n+1} = M v^{n+1/2} + dt/2 f(x^{n+1}) + dt/2 D(x^{n+1}) (v^n - v^{n+1/2});
 3. target springs (Control), split after the step: backward Euler per vertex in closed form.
+
+Step 2 departs from PhysBAM, which evaluates the velocity update at the midpoint and sets
+v^{n+1} = 2 v' - v^n. Both are the same scheme whenever forces are linear in x (velocity Verlet with
+trapezoidal damping), but here each velocity change is an internal force at the configuration it is
+evaluated at, so angular momentum is conserved to round-off instead of drifting as O(dt^2)
+(docs/decisions.md).
 
 With a :class:`fem.volume.VolumeProjection` (``volume=``), v^{n+1/2} is projected toward the rest nodal
 volumes before x^{n+1} is formed (after the contacts, so it respects them), and v^{n+1} is made
@@ -103,7 +109,7 @@ class Solver:
         self._tet_force = ti.Vector.field(3, float, (T, 4))
         self._tet_energy = ti.field(float, T)
         self._force, self._rhs, self._w, self._r, self._z, self._p, self._ap = (vec() for _ in range(7))
-        self._x_new, self._x_mid = vec(), vec()
+        self._x_new = vec()
         self._chunk = ti.field(float, C)
         self._chunk_aux = ti.field(float, C)
         self._chunk_flag = ti.field(ti.i32, C)
@@ -137,7 +143,11 @@ class Solver:
         # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x)
         sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._rhs)
-        it_pos = self._solve_damping(control, state_in.x, state_in.v, h)
+        # Initial guess: the explicit kick M^-1 rhs, so the solve resolves the damping only and its
+        # unresolved part (up to cg_tolerance of its start) is not a share of the elastic and gravity kick,
+        # which the velocity update would carry into v^{n+1}.
+        sk.explicit_kick(m, self._rhs, self._w)
+        it_pos = self._solve_damping(control, state_in.x, self._w, h)
         contacts = 0
         for collider in colliders:
             collider.detect(m, cons, state_in.x, self._w, dt)
@@ -152,16 +162,24 @@ class Solver:
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
             it_vol_pos = self.volume.project(control, cons, state_in.x, self._w, dt, correct_volume=True)
-        sk.advance_positions(state_in.x, self._w, dt, self._x_new, self._x_mid)
-        # Velocity update at the midpoint.
-        self._elastic(control, self._x_mid)
-        sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._rhs)
+        sk.advance_positions(state_in.x, self._w, dt, self._x_new)
+        # Velocity update at x^{n+1}: a second half kick from v^{n+1/2}, with the damping of the whole step
+        # trapezoidal (the D (v^n - v^{n+1/2}) term of the right-hand side).
+        x1 = self._x_new
+        self._elastic(control, x1)
+        sk.difference(state_in.v, self._w, self._p)
+        fk.damping_tet_forces(m, control, x1, self._p, self._tet_u, self._tet_v, self._tet_force)
+        sk.velocity_rhs(m, control, self._w, self._force, self._tet_force, *g, h, self._rhs)
+        # Initial guess 2 v^{n+1/2} - v^n: the second half kick repeats the first. It is PhysBAM's guess for its
+        # midpoint unknown, so the solve starts as close; starting from v^{n+1/2} leaves each solve's
+        # unresolved part (up to cg_tolerance of a whole half kick) in the velocities.
+        sk.difference(self._w, self._p, self._w)
         if contacts:
-            ck.velocity_constraints(control, cons, state_in.v)
-        it_vel = self._solve_damping(control, self._x_mid, self._w, h)
-        sk.finish_velocities(control, state_in.v, self._w, state_out.v)
+            ck.velocity_constraints(control, cons)
+        it_vel = self._solve_damping(control, x1, self._w, h)
+        state_out.v.copy_from(self._w)
         if contacts:
-            self._apply(control, self._x_mid, self._w, h, self._ap, filtered=False)
+            self._apply(control, x1, self._w, h, self._ap, filtered=False)
             ck.contact_impulses(m, cons, self._rhs, self._ap)
             ck.friction_velocity(control, cons, state_out.v)
         if self.volume is not None:

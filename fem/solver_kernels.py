@@ -1,4 +1,4 @@
-"""Vertex-level kernels of the Newmark step: right-hand sides, the matrix-free damping CG, updates.
+"""Vertex-level kernels of the step: right-hand sides, the matrix-free damping CG, updates.
 
 The damping systems (M - h D) w = rhs are block diagonal over bodies, so CG runs per body: every body has its
 own alpha, beta and convergence flag, and its dot products are fixed-order sums (serial inside chunks of
@@ -160,23 +160,42 @@ def set_initial_guess(cons: ti.template(), guess: ti.template(), w: ti.template(
 
 
 @ti.kernel
-def advance_positions(x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template(),
-                      x_mid: ti.template()):
-    """x_out = x0 + dt w and the midpoint (x0 + x_out) / 2."""
+def advance_positions(x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template()):
+    """x_out = x0 + dt w."""
     for i in x_out:
-        x1 = x0[i] + dt * w[i]
-        x_out[i] = x1
-        x_mid[i] = 0.5 * (x0[i] + x1)
+        x_out[i] = x0[i] + dt * w[i]
 
 
 @ti.kernel
-def finish_velocities(control: ti.template(), v0: ti.template(), w: ti.template(), v_out: ti.template()):
-    """Trapezoidal velocity v_out = 2 w - v0; pinned vertices take their prescribed velocity."""
-    for i in v_out:
-        value = 2.0 * w[i] - v0[i]
-        if control.vertex_pinned[i] != 0:
-            value = control.vertex_pin_velocity[i]
-        v_out[i] = value
+def explicit_kick(model: ti.template(), rhs: ti.template(), out: ti.template()):
+    """out = M^-1 rhs: the velocity after an explicit half kick, the position solve's initial guess."""
+    for i in out:
+        out[i] = rhs[i] / model.vertex_mass[i]
+
+
+@ti.kernel
+def difference(a: ti.template(), b: ti.template(), out: ti.template()):
+    """out = a - b."""
+    for i in out:
+        out[i] = a[i] - b[i]
+
+
+@ti.kernel
+def velocity_rhs(model: ti.template(), control: ti.template(), w: ti.template(), force: ti.template(),
+                 tet_force: ti.template(), gx: float, gy: float, gz: float, h: float, rhs: ti.template()):
+    """rhs = M w + h (f_elastic + M (g + a_body)) + h D d, with D d gathered from ``tet_force``.
+
+    The right-hand side of the velocity update from w = v^{n+1/2}, where d = v^n - v^{n+1/2} makes the
+    step's damping trapezoidal. Vectors travel as scalars for the reason given in :func:`half_step_rhs`.
+    """
+    for i in rhs:
+        m = model.vertex_mass[i]
+        acc = ti.Vector([gx, gy, gz]) + control.body_acceleration[model.vertex_body[i]]
+        damping = ti.Vector([0.0, 0.0, 0.0])
+        for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
+            entry = model.vertex_incidence_entries[e]
+            damping += tet_force[entry // 4, entry % 4]
+        rhs[i] = m * w[i] + h * (force[i] + m * acc + damping)
 
 
 @ti.func

@@ -63,10 +63,9 @@ def test_thrown_bodies_bounce_without_interpenetrating_and_conserve_momentum(pai
     # penetration found before each push-out stays below a tenth of the lattice spacing (0.04 m)
     assert deepest < 0.004, f"deepest penetration {deepest} m"
     np.testing.assert_allclose(m @ state.velocities(), p0, rtol=0, atol=1e-9 * scale)
-    # the contact impulses change the angular momentum by round-off only; the solver's own step does not
-    # conserve it exactly (measured drift ~1e-3 of |L| over this run; see docs/collisions.md)
+    # the contact impulses change the angular momentum by round-off only, and so does the step
     assert np.linalg.norm(contact_spin) < 1e-12 * np.linalg.norm(l0)
-    assert np.linalg.norm(_angular(model, state) - l0) < 1e-2 * np.linalg.norm(l0)
+    assert np.linalg.norm(_angular(model, state) - l0) < 1e-6 * np.linalg.norm(l0)
     # they bounced: body a now moves slower than thrown along +x
     va = m[model.body_slice(0)] @ state.velocities()[model.body_slice(0)] / m[model.body_slice(0)].sum()
     assert va[0] < 0.5

@@ -8,7 +8,7 @@ references below call the simulator's kernels. fem-anchors.md sec. 5.1 items 3-6
 2. Cantilever (20x2x2 cells, 1 m x 0.1 m x 0.1 m, E = 1e6 Pa, nu = 0, rho = 1000 kg/m^3, clamped at x = 0):
    the first bending frequency of the explicit dynamics equals the lumped-mass P1 eigenfrequency.
 3. Rayleigh damping: mode 1 decays with zeta_1 = k_R omega_1 / 2, for "diagonal" and "green" damping.
-4. Conservation on a free body: linear momentum exact; energy and angular momentum errors O(dt^2).
+4. Conservation on a free body: linear and angular momentum exact; energy error O(dt^2).
 """
 
 from __future__ import annotations
@@ -389,19 +389,20 @@ def test_free_body_energy_error_is_bounded_and_second_order(free_runs, material)
 
 
 @pytest.mark.parametrize("material", CONSERVATION_MATERIALS)
-def test_free_body_angular_momentum_drift_is_second_order(free_runs, material):
-    """Elastic forces are torque-free at the positions they are evaluated at, but the position update
-    uses f(x^n) and the velocity update f(x^{n+1/2}): per step Delta L = dt^2/2 sum m v^n x (a_mid - a^n)
-    + O(dt^3) = O(dt^3), so O(dt^2) over a fixed duration. Halving dt must divide the drift by ~4."""
+def test_free_body_angular_momentum_is_exact(free_runs, material):
+    """Elastic and damping forces are torque-free at the positions they are evaluated at. The position update
+    kicks with f(x^n) at x^n and drifts along v^{n+1/2}; the velocity update kicks with f(x^{n+1}) at
+    x^{n+1}; so each part keeps sum m x cross v, and angular momentum is conserved to round-off (PhysBAM's
+    midpoint velocity update drifts as O(dt^2): 7.6e-4 and 8.1e-4 of the scale at this dt, measured before
+    the change)."""
     model = free_runs["model"]
     body = model.body_slice(model.body_index(material))
     x0, v0, m = free_runs["x0"][body], free_runs["v0"][body], model.host_mass[body]
     scale = float((m * np.linalg.norm(x0 - x0.mean(axis=0), axis=1) * np.linalg.norm(v0, axis=1)).sum())
-    drifts = {}
     for run in ("coarse", "fine"):
         angular = free_runs[run][material][1]
         centre_term = np.cross((m[:, None] * x0).sum(axis=0) / m.sum(), free_runs[run][material][0][0])
         assert np.linalg.norm(angular[0] - centre_term) > 1e-2 * scale  # spinning about its centre
-        drifts[run] = np.linalg.norm(angular - angular[0], axis=1).max() / scale
-    assert drifts["coarse"] < 5e-3
-    assert 3.0 < drifts["coarse"] / drifts["fine"] < 5.5
+        drift = np.linalg.norm(angular - angular[0], axis=1).max() / scale
+        # round-off only: the forces are torque-free to the SVD's accuracy (about 1e-10 relative in P)
+        assert drift < 1e-9, f"{run}: angular momentum drift {drift:.2e} of the scale"
