@@ -15,6 +15,17 @@ from .outputs import OutputExistsError
 
 USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError, FileExistsError)
 
+#: Commands defined in their own modules. Each module has ``add_parsers(sub)`` (adds its subcommands to the
+#: argparse subparsers) and ``COMMANDS`` ({command name: handler(args) -> exit status}); both must import
+#: nothing heavy at module level.
+COMMAND_MODULES = ("crowd.export_cli",)
+
+
+def _command_modules():
+    import importlib
+
+    return [importlib.import_module(name) for name in COMMAND_MODULES]
+
 
 def _add_backend_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu", help="Taichi backend")
@@ -39,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scene", help="scene file (TOML, docs/scenes.md)")
     run.add_argument("-o", "--output", default=None, help="output folder (default: the scene's [output] folder)")
     run.add_argument("--overwrite", action="store_true", help="replace an earlier run's outputs")
+    run.add_argument("--resume", action="store_true",
+                     help="continue an interrupted run in the output folder from its last checkpoint")
     run.add_argument("--frame-start", type=int, default=None, help="first frame (inclusive)")
     run.add_argument("--frame-end", type=int, default=None, help="last frame (inclusive)")
     run.add_argument("--obj", action="store_true", help="also write <character>_####.obj per frame")
@@ -74,6 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
     layout.add_argument("-o", "--output", required=True, help="scene file to write (.toml)")
     layout.add_argument("--overwrite", action="store_true", help="replace an existing scene file")
     sub.add_parser("info", help="versions, backends and the built-in assets")
+    for module in _command_modules():
+        module.add_parsers(sub)
     return parser
 
 
@@ -169,10 +184,18 @@ def _run_shot(args) -> int:
                          f"{scene.shot.frame_end} (the scene's inclusive range), got {first} and {last}")
     backend.init(arch=args.arch or scene.solver.arch, precision=args.precision or scene.solver.precision,
                  threads=args.threads or scene.solver.threads)
-    summary = run_shot(scene, args.output, overwrite=args.overwrite, cache_dir=args.cache_dir, frame_start=first,
-                       frame_end=last, obj=args.obj or None)
+    summary = run_shot(scene, args.output, overwrite=args.overwrite, resume=args.resume, cache_dir=args.cache_dir,
+                       frame_start=first, frame_end=last, obj=args.obj or None)
     print(format_shot_summary(summary, args.output or scene.output.folder))
     return 0
+
+
+def _energy_line(s: dict) -> str:
+    e = s.get("energy") or {}
+    start, end = e.get("start") or {}, e.get("end") or {}
+    return (f"  energy [J]: kinetic {start.get('kinetic', 0.0):.4g} -> {end.get('kinetic', 0.0):.4g} "
+            f"(max {e.get('max_kinetic', 0.0):.4g}), elastic {start.get('elastic', 0.0):.4g} -> "
+            f"{end.get('elastic', 0.0):.4g}")
 
 
 def format_shot_summary(s: dict, folder) -> str:
@@ -180,10 +203,13 @@ def format_shot_summary(s: dict, folder) -> str:
              f"..{s['frame_end']} in {s['substeps']:,} substeps: {s['simulate_seconds']:.1f} s "
              f"({s['seconds_per_frame']:.2f} s/frame, build {s['build_seconds']:.1f} s)",
              f"  contacts between characters: {s['contacts']:,} vertex contacts, deepest {s['max_contact_depth']:.3g} m",
+             _energy_line(s),
              "  character            asset            cycle     mode        moved [m]   max local dev [m]"]
     for c in s["per_character"]:
         lines.append(f"  {c['name']:<20} {c['asset']:<16} {c['cycle']:<9} {c['mode']:<10} {c['displacement']:9.3f}"
                      f"   {c['max_local_deviation']:9.3f}")
+    if s.get("resumed_after_frame") is not None:
+        lines.append(f"  resumed after frame {s['resumed_after_frame']} (its checkpoint); earlier frames kept")
     lines.append(f"  wrote shot.h5, scene.resolved.json and summary.json to {folder}")
     return "\n".join(lines)
 
@@ -250,7 +276,8 @@ def _info(args) -> int:
     print("  backends: cpu (default), cuda with --arch cuda where a CUDA device and driver are present")
     print(f"  built-in characters: {', '.join('builtin:' + v for v in BUILTIN_VARIANTS)}; cycles: "
           f"{', '.join(BUILTIN_CYCLES)}")
-    print("  commands: demo, secondary, run, validate, check, layout, info (crowd COMMAND --help)")
+    print("  commands: demo, secondary, run, validate, check, layout, info, export, inspect, preview "
+          "(crowd COMMAND --help)")
     return 0
 
 
@@ -262,9 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return {"demo": _run_demo, "secondary": _run_secondary, "run": _run_shot,
-                "validate": _validate, "check": _check, "layout": _layout,
-                "info": _info}[args.command](args)
+        commands = {"demo": _run_demo, "secondary": _run_secondary, "run": _run_shot,
+                    "validate": _validate, "check": _check, "layout": _layout, "info": _info}
+        for module in _command_modules():
+            commands.update(module.COMMANDS)
+        return commands[args.command](args)
     except USER_ERRORS as exc:
         if args.debug:
             raise

@@ -132,6 +132,7 @@ class ColliderConfig:
 class OutputConfig:
     folder: str = "out/shot"
     obj: bool = False
+    checkpoint_every: int = 10  # frames between solver checkpoints in shot.h5 (0: none)
 
 
 @dataclass(frozen=True)
@@ -307,7 +308,8 @@ def parse_scene(data: dict, *, path="scene") -> Scene:
     layouts = tuple(_layout(t, defaults, i) for i, t in enumerate(root.tables("layout")))
     colliders = tuple(_collider(t) for t in root.tables("collider"))
     output_t = root.table("output") or Table(path, {}, "output")
-    output = OutputConfig(folder=output_t.string("folder", f"out/{shot.name}"), obj=output_t.boolean("obj", False))
+    output = OutputConfig(folder=output_t.string("folder", f"out/{shot.name}"), obj=output_t.boolean("obj", False),
+                          checkpoint_every=output_t.number("checkpoint_every", 10, minimum=0, integer=True))
     output_t.finish()
     root.finish()
     if not characters and not layouts:

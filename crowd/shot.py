@@ -184,10 +184,17 @@ class Shot:
 
     # -- the frame loop -------------------------------------------------------------------------------------
 
-    def run(self, *, on_frame=None, frame_start: int | None = None, frame_end: int | None = None) -> dict:
-        """Simulate the shot's frames; on_frame(index, rows) gets per character (name, surface points,
-        centroid, local deviation) for each frame (index 0 = the first frame, before any step). Returns the
-        summary."""
+    def run(self, *, on_frame=None, on_checkpoint=None, checkpoint_every: int = 0, frame_start: int | None = None,
+            frame_end: int | None = None, resume: dict | None = None) -> dict:
+        """Simulate the shot's frames and return the summary.
+
+        on_frame(index, rows, frame): per frame (index 0 = the first frame, before any step), rows per character
+        (name, surface points, centroid, local deviation) and the frame's numbers (substeps, contacts, kinetic
+        and elastic energy [J], wall seconds). on_checkpoint(index, checkpoint): every ``checkpoint_every``
+        frames (0: never) after that frame, the whole simulation state (:meth:`_checkpoint`). resume: such a
+        checkpoint of the same scene and frame range; the run continues after its frame and gives the same
+        bits as the uninterrupted run.
+        """
         shot = self.scene.shot
         first = shot.frame_start if frame_start is None else frame_start
         last = shot.frame_end if frame_end is None else frame_end
@@ -221,24 +228,36 @@ class Shot:
             velocities[s] = ua + np.asarray(i.config.velocity)
         state.set(positions=targets, velocities=velocities)
         control.set_targets(positions=targets, velocities=target_velocities)
-        stats = {"substeps": 0, "contacts": 0, "max_depth": 0.0, "deviation": np.zeros(len(self.instances))}
-        start_centroids = np.array([rigid_state(masses[i.vertex_slice], targets[i.vertex_slice],
-                                                velocities[i.vertex_slice]).centroid for i in self.instances])
-        self._emit(on_frame, 0, t_first, state.positions(), targets, stats)
-        sim_started = time.perf_counter()
+        stats = {"substeps": 0, "contacts": 0, "max_depth": 0.0, "deviation": np.zeros(len(self.instances)),
+                 "start_centroids": np.array([rigid_state(masses[i.vertex_slice], targets[i.vertex_slice],
+                                                          velocities[i.vertex_slice]).centroid
+                                              for i in self.instances]),
+                 "rest_time": None, "energy_start": None, "max_kinetic": 0.0}
         period = 1.0 / shot.fps
+        start_index = 0
+        if resume is None:
+            self._emit(on_frame, 0, t_first, state, control, targets, stats, {"substeps": 0, "contacts": 0})
+        else:
+            start_index = self._restore(resume, state, control, stats, rest_weight, targets,
+                                        first=first, last=last)
+        sim_started = time.perf_counter()
         for index, frame in enumerate(range(first + 1, last + 1), start=1):
+            if index <= start_index:
+                continue
+            frame_started = time.perf_counter()
             t0 = t_first + (index - 1) * period
             substeps = max(1, math.ceil(period / solver.stable_dt(state, control) - 1e-9))
             dt = period / substeps
+            contacts = 0
             for k in range(substeps):
                 t_start, t_mid, t_end = t0 + k * dt, t0 + (k + 0.5) * dt, t0 + (k + 1) * dt
                 self._set_rest_state(control, t_mid, rest_weight)
+                stats["rest_time"] = t_mid
                 for collider in self.colliders:
                     collider.set_time(t_start)
                 solver.step(state, state, control, dt, colliders=self.colliders, targets=False)
                 if self.contact is not None:
-                    stats["contacts"] += self.contact.resolve(state, dt)
+                    contacts += self.contact.resolve(state, dt)
                     stats["max_depth"] = max(stats["max_depth"], float(self.contact.max_depth))
                 x, v = state.positions(), state.velocities()
                 self._place(x, v, masses, t_end, targets, target_velocities)
@@ -246,29 +265,87 @@ class Shot:
                 solver.apply_targets(state, control, dt)
                 self._drive(control, x, v, masses)
             stats["substeps"] += substeps
-            self._emit(on_frame, index, t0 + period, state.positions(), targets, stats)
+            stats["contacts"] += contacts
+            self._emit(on_frame, index, t0 + period, state, control, targets, stats,
+                       {"substeps": substeps, "contacts": contacts, "started": frame_started})
+            if on_checkpoint is not None and checkpoint_every and (index % checkpoint_every == 0) and frame < last:
+                on_checkpoint(index, self._checkpoint(index, state, control, stats))
+            done = index - start_index
             if index % 12 == 0 or frame == last:
                 elapsed = time.perf_counter() - sim_started
-                log.info("frame %d/%d: %.2f s/frame, %d substeps, ETA %.0f s", frame, last, elapsed / index,
-                         stats["substeps"], elapsed / index * (last - frame))
+                log.info("frame %d/%d: %.2f s/frame, %d substeps, ETA %.0f s", frame, last, elapsed / done,
+                         stats["substeps"], elapsed / done * (last - frame))
         sim_seconds = time.perf_counter() - sim_started
         x = state.positions()
         end_centroids = np.array([rigid_state(masses[i.vertex_slice], x[i.vertex_slice],
                                               x[i.vertex_slice]).centroid for i in self.instances])
         frames = last - first + 1
+        energy_end = self._energies(state, control)
         return {
             "shot": shot.name, "frames": frames, "frame_start": first, "frame_end": last, "fps": shot.fps,
             "characters": len(self.instances), "tets": model.tet_count, "vertices": model.vertex_count,
             "substeps": stats["substeps"], "contacts": stats["contacts"], "max_contact_depth": stats["max_depth"],
+            "energy": {"start": stats["energy_start"], "end": energy_end, "max_kinetic": stats["max_kinetic"]},
+            "resumed_after_frame": None if resume is None else first + start_index,
             "build_seconds": round(self.build_seconds, 3), "simulate_seconds": round(sim_seconds, 3),
-            "seconds_per_frame": round(sim_seconds / max(frames - 1, 1), 4),
+            "seconds_per_frame": round(sim_seconds / max(frames - 1 - start_index, 1), 4),
             "per_character": [
                 {"name": i.config.name, "asset": i.config.settings.asset, "cycle": i.config.cycle,
                  "mode": i.config.settings.mode, "tets": i.character.mesh.tet_count,
                  "max_local_deviation": float(stats["deviation"][n]),
-                 "displacement": float(np.linalg.norm(end_centroids[n] - start_centroids[n]))}
+                 "displacement": float(np.linalg.norm(end_centroids[n] - stats["start_centroids"][n]))}
                 for n, i in enumerate(self.instances)],
         }
+
+    def _energies(self, state, control) -> dict:
+        """Total kinetic, elastic and gravitational energy [J] of the arena now."""
+        e = self.solver.body_energies(state, control)
+        return {name: float(values.sum()) for name, values in e.items()}
+
+    def _checkpoint(self, index: int, state, control, stats) -> dict:
+        """Everything the frame loop carries from one frame to the next, after frame ``index``: the tet
+        state (in the kernel precision, so restoring is exact), the weak drive's body accelerations, the
+        placement rotations, the time of the rest state in the control, the step count and the summary's
+        running numbers."""
+        rotations = np.full((len(self.instances), 3, 3), np.nan)
+        for n, i in enumerate(self.instances):
+            if i.placement_rotation is not None:
+                rotations[n] = i.placement_rotation
+        return {"index": index, "x": state.x.to_numpy(), "v": state.v.to_numpy(),
+                "body_acceleration": control.body_acceleration.to_numpy(), "placement_rotation": rotations,
+                "rest_time": float(stats["rest_time"]), "step_count": int(self.solver.step_count),
+                "substeps": int(stats["substeps"]), "contacts": int(stats["contacts"]),
+                "max_depth": float(stats["max_depth"]), "deviation": stats["deviation"].copy(),
+                "start_centroids": stats["start_centroids"].copy(), "max_kinetic": float(stats["max_kinetic"]),
+                "energy_start": dict(stats["energy_start"])}
+
+    def _restore(self, checkpoint: dict, state, control, stats, rest_weight, targets, *, first: int,
+                 last: int) -> int:
+        """Load a :meth:`_checkpoint` into the loop's state; returns its frame index."""
+        index = int(checkpoint["index"])
+        if not 1 <= index < last - first:
+            raise ValueError(f"resume: checkpoint after frame {first + index} is outside frames {first}..{last}")
+        x, v = np.asarray(checkpoint["x"]), np.asarray(checkpoint["v"])
+        if x.shape != (self.model.vertex_count, 3) or v.shape != x.shape:
+            raise ValueError(f"resume: checkpoint state has shape {x.shape}, the shot has "
+                             f"({self.model.vertex_count}, 3): the scene's characters changed")
+        state.x.from_numpy(x.astype(state.x.to_numpy().dtype))
+        state.v.from_numpy(v.astype(state.v.to_numpy().dtype))
+        acc = np.asarray(checkpoint["body_acceleration"])
+        control.body_acceleration.from_numpy(acc.astype(control.body_acceleration.to_numpy().dtype))
+        for i, rotation in zip(self.instances, np.asarray(checkpoint["placement_rotation"])):
+            i.placement_rotation = None if np.isnan(rotation).any() else rotation
+        self._set_rest_state(control, float(checkpoint["rest_time"]), rest_weight)
+        self.solver.step_count = int(checkpoint["step_count"])
+        for key in ("substeps", "contacts"):
+            stats[key] = int(checkpoint[key])
+        stats["max_depth"] = float(checkpoint["max_depth"])
+        stats["rest_time"] = float(checkpoint["rest_time"])
+        stats["max_kinetic"] = float(checkpoint["max_kinetic"])
+        stats["deviation"] = np.asarray(checkpoint["deviation"], np.float64).copy()
+        stats["start_centroids"] = np.asarray(checkpoint["start_centroids"], np.float64).copy()
+        stats["energy_start"] = dict(checkpoint["energy_start"])
+        return index
 
     def _set_rest_state(self, control, t: float, rest_weight) -> None:
         values = np.empty((self.model.tet_count, 3, 3))
@@ -309,7 +386,8 @@ class Shot:
             accel[1] = 0.0
             control.set_body_acceleration(i.body, accel)
 
-    def _emit(self, on_frame, index: int, t: float, x, targets, stats) -> None:
+    def _emit(self, on_frame, index: int, t: float, state, control, targets, stats, frame: dict) -> None:
+        x = state.positions()
         rows = []
         for n, i in enumerate(self.instances):
             s = i.vertex_slice
@@ -321,40 +399,118 @@ class Shot:
             stats["deviation"][n] = max(stats["deviation"][n], deviation)
             centroid = rigid_state(self.model.host_mass[s], x[s], x[s]).centroid
             rows.append((i.config.name, surface, centroid, deviation))
+        energy = self._energies(state, control)
+        if stats["energy_start"] is None:
+            stats["energy_start"] = energy
+        stats["max_kinetic"] = max(stats["max_kinetic"], energy["kinetic"])
+        started = frame.pop("started", None)
+        frame.update(kinetic_energy=energy["kinetic"], elastic_energy=energy["elastic"],
+                     seconds=0.0 if started is None else time.perf_counter() - started)
         if on_frame is not None:
-            on_frame(index, rows)
+            on_frame(index, rows, frame)
 
 
-def run_shot(scene: Scene, output=None, *, overwrite: bool = False, cache_dir=None, frame_start=None,
-             frame_end=None, obj: bool | None = None) -> dict:
-    """Build and run a shot, writing ``shot.h5`` (flushed every frame), ``scene.resolved.json``,
-    ``summary.json`` and with obj ``<name>_####.obj`` into the output folder. Returns the summary."""
+def _run_info(checkpoint_every: int) -> dict:
+    """What a cache records so that differences between runs can be explained."""
+    import importlib.metadata as metadata
+    import os
+    import platform
+
+    from fem import backend
+
+    versions = {"python": platform.python_version()}
+    for name in ("crowdsim", "taichi", "numpy", "h5py", "python-fcl", "cholespy"):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    cfg = backend.config()
+    return {"versions": versions, "precision": cfg.precision, "arch": cfg.arch,
+            "threads": int(cfg.threads or os.cpu_count() or 1), "checkpoint_every": int(checkpoint_every)}
+
+
+def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool = False, cache_dir=None,
+             frame_start=None, frame_end=None, obj: bool | None = None) -> dict:
+    """Build and run a shot, writing ``shot.h5`` (flushed every frame, a checkpoint every
+    ``scene.output.checkpoint_every`` frames), ``scene.resolved.json``, ``summary.json`` and with obj
+    ``<name>_####.obj`` into the output folder. Returns the summary.
+
+    resume: continue the interrupted run in the output folder from its last checkpoint. The scene, frame
+    range and precision must be those of that run (checked through the cache's config hash); the result is
+    the same, bit for bit on CPU, as a run that was never interrupted.
+    """
     from . import outputs
-    from .shot_cache import ShotCacheWriter
+    from .shot_cache import ShotCacheWriter, config_hash, read_checkpoint
 
+    if resume and overwrite:
+        raise ValueError("--resume and --overwrite: choose one (resume continues the cache, overwrite replaces it)")
     folder_name = output if output is not None else scene.output.folder
-    shot = Shot(scene, cache_dir=cache_dir)
-    folder = outputs.prepare_output_folder(folder_name, overwrite=overwrite)
-    resolved = shot.resolved_json()
-    (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
     first = scene.shot.frame_start if frame_start is None else frame_start
     last = scene.shot.frame_end if frame_end is None else frame_end
+    cache_path = Path(folder_name) / "shot.h5"
+    if resume:
+        info = _check_resumable(cache_path, first, last)
+    shot = Shot(scene, cache_dir=cache_dir)
+    resolved = shot.resolved_json()
+    run_info = _run_info(scene.output.checkpoint_every)
+    checkpoint = None
+    if resume:
+        if info["config_hash"] != config_hash(resolved):
+            raise ValueError(f"{cache_path}: --resume: the scene differs from the one this cache was started "
+                             f"with (config_hash); resume needs the same scene, or start over with --overwrite")
+        if info["precision"] != run_info["precision"]:
+            raise ValueError(f"{cache_path}: --resume: the cache was simulated in {info['precision']}, this run "
+                             f"is {run_info['precision']}; use solver.precision = \"{info['precision']}\"")
+        folder = Path(folder_name)
+        if info["complete"]:
+            summary_path = folder / "summary.json"
+            if not summary_path.is_file():
+                raise ValueError(f"{cache_path}: --resume: the run is complete; nothing to resume")
+            log.info("%s: the run is complete; nothing to resume", cache_path)
+            return json.loads(summary_path.read_text())
+        checkpoint = read_checkpoint(cache_path)
+        cache = ShotCacheWriter.reopen(cache_path)
+        log.info("%s: resuming after frame %s", cache_path,
+                 first + checkpoint["index"] if checkpoint is not None else "none (no checkpoint: from the start)")
+    else:
+        folder = outputs.prepare_output_folder(folder_name, overwrite=overwrite)
+        (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
+        characters = [{"name": i.config.name, "faces": i.character.surface_faces,
+                       "rest_points": i.character.rest_surface, "asset": i.config.settings.asset,
+                       "cycle": i.config.cycle, "mode": i.config.settings.mode} for i in shot.instances]
+        cache = ShotCacheWriter(folder / "shot.h5", characters=characters, fps=scene.shot.fps, frame_start=first,
+                                frame_end=last, scene_json=resolved, run_info=run_info)
     write_obj = scene.output.obj if obj is None else obj
-    characters = [{"name": i.config.name, "faces": i.character.surface_faces, "rest_points": i.character.rest_surface,
-                   "asset": i.config.settings.asset, "cycle": i.config.cycle, "mode": i.config.settings.mode}
-                  for i in shot.instances]
-    with ShotCacheWriter(folder / "shot.h5", characters=characters, fps=scene.shot.fps, frame_start=first,
-                         frame_end=last, scene_json=resolved) as cache:
-        def on_frame(index, rows):
-            cache.write_frame(index, rows)
+    with cache:
+        def on_frame(index, rows, frame):
+            cache.write_frame(index, rows, frame)
             if write_obj:
                 for (name, points, _, _), i in zip(rows, shot.instances):
                     outputs.write_obj(outputs.frame_path(folder, name, first + index, ".obj"), points,
                                       i.character.surface_faces)
 
-        summary = shot.run(on_frame=on_frame, frame_start=first, frame_end=last)
+        summary = shot.run(on_frame=on_frame, on_checkpoint=cache.write_checkpoint,
+                           checkpoint_every=scene.output.checkpoint_every, frame_start=first, frame_end=last,
+                           resume=checkpoint)
     summary["outputs"] = {"cache": "shot.h5", "scene": "scene.resolved.json", "summary": "summary.json"}
     tmp = folder / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(folder / "summary.json")
     return summary
+
+
+def _check_resumable(path: Path, first: int, last: int) -> dict:
+    """The attributes of the cache to resume, after checking it exists and covers the same frames."""
+    from .shot_cache import FORMAT
+    from .surface_cache import open_cache
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: --resume: no shot cache to resume here (run without --resume first)")
+    with open_cache(path, FORMAT, "shot cache") as f:
+        attrs = {key: f.attrs.get(key) for key in ("frame_start", "frame_end", "complete", "config_hash",
+                                                    "precision")}
+    if (int(attrs["frame_start"]), int(attrs["frame_end"])) != (first, last):
+        raise ValueError(f"{path}: --resume: the cache holds frames {attrs['frame_start']}..{attrs['frame_end']}, "
+                         f"this run asks for {first}..{last}; resume with the same --frame-start/--frame-end")
+    return {"complete": bool(attrs["complete"]), "config_hash": str(attrs["config_hash"]),
+            "precision": str(attrs["precision"])}

@@ -8,7 +8,16 @@ Layout (``docs/scenes.md``), format ``crowdsim.shot``, version 1:
 - per character ``characters/<name>/``: ``faces`` (face_count, 3) int32, ``rest_points`` (surface_count, 3)
   float64, ``points`` (frame_count, surface_count, 3) float32 (one chunk per frame), ``centroid``
   (frame_count, 3) float64 [m], ``local_deviation`` (frame_count,) float64 [m] (max distance of the surface
-  from the placed animation); attributes ``asset``, ``cycle``, ``mode``.
+  from the placed animation); attributes ``asset``, ``cycle``, ``mode``;
+- per frame ``frames/``: ``substeps``, ``contacts`` (vertex contacts between characters) (frame_count,) int32,
+  ``kinetic_energy``, ``elastic_energy`` [J] and ``seconds`` (wall time of the frame) (frame_count,) float64;
+- ``checkpoints/<index>`` (index: 0-based frame, 6 digits) every ``checkpoint_every`` frames: the whole
+  simulation state after that frame (``x``, ``v`` in the kernel precision, ``body_acceleration``,
+  ``placement_rotation`` (characters, 3, 3), NaN where none, ``deviation``, ``start_centroids``; attributes
+  ``index``, ``rest_time``, ``step_count``, ``substeps``, ``contacts``, ``max_depth``, ``max_kinetic``,
+  ``energy_start`` (JSON)), written after the frame's data, so ``crowd run --resume`` continues from it;
+- reproducibility attributes: ``config_hash`` (SHA-256 of the resolved scene JSON with sorted keys),
+  ``versions`` (JSON: Python and packages), ``precision``, ``arch``, ``threads``, ``checkpoint_every``.
 
 Characters have different vertex counts, hence one group each.
 """
@@ -23,14 +32,27 @@ import numpy as np
 from .surface_cache import StreamingCache, open_cache
 
 FORMAT = "crowdsim.shot"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FRAME_FIELDS = (("substeps", np.int32), ("contacts", np.int32), ("kinetic_energy", np.float64),
+                ("elastic_energy", np.float64), ("seconds", np.float64))
+CHECKPOINT_ARRAYS = ("x", "v", "body_acceleration", "placement_rotation", "deviation", "start_centroids")
+CHECKPOINT_ATTRS = ("index", "rest_time", "step_count", "substeps", "contacts", "max_depth", "max_kinetic")
+
+
+def config_hash(scene_json: dict) -> str:
+    """SHA-256 of the resolved scene as JSON with sorted keys: equal for scenes that give the same shot."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(scene_json, sort_keys=True).encode()).hexdigest()
 
 
 class ShotCacheWriter(StreamingCache):
     """Write a shot's frames as they are simulated; ``characters`` is a list of dicts with keys name, faces,
-    rest_points, asset, cycle, mode."""
+    rest_points, asset, cycle, mode. ``run_info``: the reproducibility attributes (precision, arch, threads,
+    versions, checkpoint_every). Use :meth:`reopen` to continue an interrupted cache."""
 
-    def __init__(self, path, *, characters, fps: float, frame_start: int, frame_end: int, scene_json: dict):
+    def __init__(self, path, *, characters, fps: float, frame_start: int, frame_end: int, scene_json: dict,
+                 run_info: dict | None = None):
         import h5py
 
         self.path = Path(path)
@@ -39,8 +61,10 @@ class ShotCacheWriter(StreamingCache):
         f.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, "fps": float(fps),
                         "frame_start": int(frame_start), "frame_end": int(frame_end),
                         "frame_count": self.frame_count, "frames_done": 0, "complete": False, "units": "m",
-                        "up_axis": "y", "scene": json.dumps(scene_json),
+                        "up_axis": "y", "scene": json.dumps(scene_json), "config_hash": config_hash(scene_json),
                         "character_names": json.dumps([c["name"] for c in characters])})
+        for key, value in (run_info or {}).items():
+            f.attrs[key] = value if isinstance(value, (str, int, float)) else json.dumps(value)
         group = f.create_group("characters")
         for c in characters:
             g = group.create_group(c["name"])
@@ -51,22 +75,86 @@ class ShotCacheWriter(StreamingCache):
             g.create_dataset("points", shape=(self.frame_count, count, 3), dtype=np.float32, chunks=(1, count, 3))
             g.create_dataset("centroid", shape=(self.frame_count, 3), dtype=np.float64)
             g.create_dataset("local_deviation", shape=(self.frame_count,), dtype=np.float64)
+        frames = f.create_group("frames")
+        for name, dtype in FRAME_FIELDS:
+            frames.create_dataset(name, shape=(self.frame_count,), dtype=dtype)
+        f.create_group("checkpoints")
         f.flush()
 
-    def write_frame(self, index: int, rows) -> None:
-        """Frame ``index`` (0-based); rows: per character (name, points (S, 3), centroid (3,), deviation)."""
+    @classmethod
+    def reopen(cls, path) -> "ShotCacheWriter":
+        """Open an existing shot cache to continue writing it (marked incomplete until closed normally)."""
+        import h5py
+
+        with open_cache(path, FORMAT, "shot cache") as f:
+            version = int(f.attrs.get("format_version", 0))
+        if version != FORMAT_VERSION:
+            raise ValueError(f"{path}: shot cache format_version {version}; this version resumes only "
+                             f"{FORMAT_VERSION} (rerun the shot with --overwrite)")
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        self._file = h5py.File(self.path, "r+")
+        self.frame_count = int(self._file.attrs["frame_count"])
+        self._file.attrs["complete"] = False
+        self._file.flush()
+        return self
+
+    def write_frame(self, index: int, rows, frame: dict | None = None) -> None:
+        """Frame ``index`` (0-based); rows: per character (name, points (S, 3), centroid (3,), deviation);
+        frame: the frame's numbers (keys of FRAME_FIELDS). ``frames_done`` never goes down: a resumed run
+        rewrites frames after its checkpoint with the same values."""
         group = self._file["characters"]
         for name, points, centroid, deviation in rows:
             g = group[name]
             g["points"][index] = np.asarray(points, np.float32)
             g["centroid"][index] = centroid
             g["local_deviation"][index] = deviation
-        self._file.attrs["frames_done"] = index + 1
+        for name, _ in FRAME_FIELDS:
+            if frame is not None and name in frame:
+                self._file["frames"][name][index] = frame[name]
+        self._file.attrs["frames_done"] = max(int(self._file.attrs["frames_done"]), index + 1)
+        self._file.flush()
+
+    def write_checkpoint(self, index: int, checkpoint: dict) -> None:
+        """The simulation state after frame ``index`` (:meth:`crowd.shot.Shot._checkpoint`), flushed; the
+        group is complete before it gets its name, so a crash never leaves a half checkpoint."""
+        group = self._file["checkpoints"]
+        name, tmp = f"{index:06d}", f".{index:06d}.partial"
+        for stale in (name, tmp):
+            if stale in group:
+                del group[stale]
+        g = group.create_group(tmp)
+        for key in CHECKPOINT_ARRAYS:
+            g.create_dataset(key, data=np.asarray(checkpoint[key]))
+        for key in CHECKPOINT_ATTRS:
+            g.attrs[key] = checkpoint[key]
+        g.attrs["energy_start"] = json.dumps(checkpoint["energy_start"])
+        self._file.flush()
+        group.move(tmp, name)
         self._file.flush()
 
 
+def read_checkpoint(path, *, before: int | None = None) -> dict | None:
+    """The latest complete checkpoint of a shot cache whose frame index is below ``before`` (default: below
+    ``frames_done``, i.e. with its frame written), as the dict :meth:`crowd.shot.Shot._checkpoint` made; None
+    if there is none."""
+    with open_cache(path, FORMAT, "shot cache") as f:
+        limit = int(f.attrs["frames_done"]) if before is None else before
+        group = f.get("checkpoints")
+        names = sorted(n for n in (group.keys() if group is not None else ()) if not n.startswith("."))
+        names = [n for n in names if int(n) < limit]
+        if not names:
+            return None
+        g = group[names[-1]]
+        checkpoint = {key: g[key][()] for key in CHECKPOINT_ARRAYS}
+        checkpoint.update({key: g.attrs[key] for key in CHECKPOINT_ATTRS})
+        checkpoint["energy_start"] = json.loads(g.attrs["energy_start"])
+        return checkpoint
+
+
 def read_shot_cache(path) -> dict:
-    """Frames written so far: {"fps", "frame_start", "frames_done", "complete", "scene", "characters":
+    """Frames written so far: {"fps", "frame_start", "frames_done", "complete", "scene", "config_hash",
+    "frames": {name: (frames_done,) per FRAME_FIELDS}, "checkpoints": [frame indices], "characters":
     {name: {"points" (frames_done, S, 3), "faces", "rest_points", "centroid", "local_deviation", "asset",
     "cycle", "mode"}}}. Raises ValueError naming the file when it is not a shot cache."""
     with open_cache(path, FORMAT, "shot cache") as f:
@@ -78,6 +166,9 @@ def read_shot_cache(path) -> dict:
                                 "rest_points": g["rest_points"][()], "centroid": g["centroid"][:done],
                                 "local_deviation": g["local_deviation"][:done],
                                 **{k: str(g.attrs[k]) for k in ("asset", "cycle", "mode")}}
+        frames = {name: f["frames"][name][:done] for name, _ in FRAME_FIELDS} if "frames" in f else {}
+        checkpoints = [int(n) for n in f["checkpoints"].keys() if not n.startswith(".")] if "checkpoints" in f else []
         return {"fps": float(f.attrs["fps"]), "frame_start": int(f.attrs["frame_start"]), "frames_done": done,
                 "frame_count": int(f.attrs["frame_count"]), "complete": bool(f.attrs["complete"]),
-                "scene": json.loads(f.attrs["scene"]), "characters": characters}
+                "scene": json.loads(f.attrs["scene"]), "config_hash": str(f.attrs.get("config_hash", "")),
+                "frames": frames, "checkpoints": sorted(checkpoints), "characters": characters}

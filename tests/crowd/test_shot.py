@@ -29,7 +29,7 @@ def _run(scene):
 
     shot = Shot(scene)
     frames = []
-    summary = shot.run(on_frame=lambda index, rows: frames.append([r[1].copy() for r in rows]))
+    summary = shot.run(on_frame=lambda index, rows, frame: frames.append([r[1].copy() for r in rows]))
     return shot, summary, frames
 
 
@@ -50,7 +50,7 @@ def test_crowd_character_without_forces_stays_in_place_and_does_not_spin(library
 
     shot.solver.apply_targets = recording
     frames = []
-    shot.run(on_frame=lambda index, rows: frames.append(rows[0]))
+    shot.run(on_frame=lambda index, rows, frame: frames.append(rows[0]))
     impulse_scale = max(np.abs(masses[:, None] * (after_v - v0)).sum() for x0, v0, _, after_v in records)
     assert impulse_scale > 1e-4  # the springs really act (the cycle deforms the body)
     for x0, v0, x1, v1 in records:
