@@ -17,6 +17,11 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/crowd run examples/tilt_crowd.toml --output out/demo --overwrite
+	$(VENV)/bin/crowd export out/demo/shot.h5 -o out/demo/shot.usdc --overwrite
+	$(VENV)/bin/crowd preview out/demo/shot.h5 -o out/demo/preview.mp4 --plot out/demo/diagnostics.png --overwrite
+	@echo "make demo: the shot is in out/demo: shot.h5 (cache), shot.usdc (USD for Blender, Houdini, usdview),"
+	@echo "  preview.mp4 (movie), diagnostics.png (deviation, energy, contacts, substeps per frame),"
+	@echo "  summary.json and scene.resolved.json"
 
 test: $(STAMP)
 	$(PY) tests/data/fetch.py  # real meshes from Debian's registry into .data/ (never fails)

@@ -11,14 +11,14 @@ import logging
 import os
 import sys
 
-from .outputs import OutputExistsError
+from .outputs import MissingExtraError, OutputExistsError
 
-USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError, FileExistsError)
+USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError, FileExistsError, MissingExtraError)
 
 #: Commands defined in their own modules. Each module has ``add_parsers(sub)`` (adds its subcommands to the
 #: argparse subparsers) and ``COMMANDS`` ({command name: handler(args) -> exit status}); both must import
 #: nothing heavy at module level.
-COMMAND_MODULES = ("crowd.export_cli",)
+COMMAND_MODULES = ("crowd.export_cli", "crowd.preview_cli")
 
 
 def _command_modules():

@@ -16,6 +16,10 @@ class OutputExistsError(FileExistsError):
     """The output folder already holds files and overwriting was not asked for."""
 
 
+class MissingExtraError(ImportError):
+    """An optional package is not installed; the message names the extra to install (a user error)."""
+
+
 def prepare_output_folder(folder: str | os.PathLike, *, overwrite: bool) -> Path:
     """Create ``folder``; refuse a non-empty one unless ``overwrite`` (then only its frame files go)."""
     folder = Path(folder)

@@ -155,6 +155,7 @@ class Shot:
             from collision import BodyContact
 
             self.contact = BodyContact(self.model, friction=solver.contact_friction)
+        self._fields = None
         self.build_seconds = time.perf_counter() - started
 
     def _asset(self, key: str, edge_length) -> Asset:
@@ -199,7 +200,12 @@ class Shot:
         first = shot.frame_start if frame_start is None else frame_start
         last = shot.frame_end if frame_end is None else frame_end
         model, solver = self.model, self.solver
-        state, control = model.state(), model.control()
+        # One State and Control per Shot: the kernels are compiled for these fields, so a second run of the
+        # same Shot compiles nothing.
+        if self._fields is None:
+            self._fields = (model.state(), model.control())
+        state, control = self._fields
+        control.reset()
         for i in self.instances:
             i.placement_rotation = None
         masses = model.host_mass

@@ -52,7 +52,9 @@ def open_cache(path, format_name: str, label: str):
     if not path.is_file():
         raise FileNotFoundError(f"{path}: {label} not found")
     try:
-        f = h5py.File(path, "r")
+        # No HDF5 file lock: a cache is read while its run is still writing it (previews, inspect); the
+        # writer flushes whole frames and ``frames_done`` says which are complete.
+        f = h5py.File(path, "r", locking=False)
     except OSError as exc:
         raise ValueError(f"{path}: not a readable HDF5 file ({exc})") from None
     if f.attrs.get("format") != format_name:

@@ -44,10 +44,12 @@ SPHERE_RINGS, SPHERE_SEGMENTS = 12, 24
 def _import_pxr():
     from cycles.files import USD_EXTRA_MESSAGE
 
+    from .outputs import MissingExtraError
+
     try:
         from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, Vt
     except ImportError as exc:
-        raise ImportError(USD_EXTRA_MESSAGE) from exc
+        raise MissingExtraError(USD_EXTRA_MESSAGE) from exc
     return types.SimpleNamespace(Gf=Gf, Kind=Kind, Sdf=Sdf, Tf=Tf, Usd=Usd, UsdGeom=UsdGeom, Vt=Vt)
 
 

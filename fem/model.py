@@ -289,6 +289,12 @@ class Control:
         self.vertex_target_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.vertex_target_stiffness = ti.field(float, model.vertex_count)
         self.vertex_target_damping = ti.field(float, model.vertex_count)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state of a new Control: no targets, no pins, no body accelerations, identity rest
+        stretch. Reusing one Control (and one State) keeps the kernels compiled for them."""
+        model = self.model
         self.vertex_target_position.fill(0.0)
         self.vertex_target_velocity.fill(0.0)
         self.vertex_target_stiffness.fill(0.0)

@@ -1,0 +1,64 @@
+"""``crowd preview``: render a shot cache to an MP4, a PNG still or a folder of PNGs, and/or write the
+diagnostics plot (``docs/preview.md``). Imports nothing heavy until the command runs."""
+
+from __future__ import annotations
+
+
+
+def add_parsers(sub) -> None:
+    """Add the ``preview`` subcommand to the argparse subparsers ``sub``."""
+    p = sub.add_parser("preview", help="render a shot cache to MP4 / PNG (headless, CPU) and plot diagnostics",
+                       description="Render OUT/shot.h5 with a built-in z-buffer rasterizer: a colour per "
+                                   "character, the colliders, a ground grid, the frame number burnt in.")
+    p.add_argument("cache", help="shot cache written by crowd run (OUT/shot.h5)")
+    p.add_argument("-o", "--output", default=None,
+                   help="preview.mp4 (movie), frame.png (one still) or a folder (frame_####.png)")
+    p.add_argument("--frame-start", type=int, default=None, help="first frame (inclusive; default: the first written)")
+    p.add_argument("--frame-end", type=int, default=None, help="last frame (inclusive; default: the last written)")
+    p.add_argument("--still", type=int, default=None, help="render only this frame (a .png or folder output)")
+    p.add_argument("--width", type=int, default=1280, help="image width [pixels] (default 1280)")
+    p.add_argument("--height", type=int, default=720, help="image height [pixels] (default 720)")
+    p.add_argument("--camera-eye", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="camera position [m] (default: a 3/4 elevated view framing the whole shot)")
+    p.add_argument("--camera-target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="point the camera looks at [m] (default: the centre of the shot)")
+    p.add_argument("--fov", type=float, default=40.0, help="vertical field of view [deg] (default 40)")
+    p.add_argument("--plot", default=None, help="also write the diagnostics plot to this PNG")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def _preview(args) -> int:
+    from pathlib import Path
+
+    if args.output is None and args.plot is None:
+        raise ValueError("-o/--output or --plot: give at least one (a .mp4, .png or folder; a plot .png)")
+    for option, value in (("--width", args.width), ("--height", args.height)):
+        if not 8 <= value <= 16384:
+            raise ValueError(f"{option}: expected a size in [8, 16384] pixels, got {value}")
+    if args.plot is not None:
+        plot = Path(args.plot)
+        if plot.suffix.lower() != ".png":
+            raise ValueError(f"--plot {plot}: expected a .png file")
+        if plot.exists() and not args.overwrite:
+            raise FileExistsError(f"{plot}: already exists; pass --overwrite to replace it (--plot)")
+    if args.output is not None:
+        from .render.preview import write_preview
+
+        s = write_preview(args.cache, args.output, frame_start=args.frame_start, frame_end=args.frame_end,
+                          still=args.still, width=args.width, height=args.height,
+                          eye=args.camera_eye, target=args.camera_target, fov=args.fov,
+                          overwrite=args.overwrite)
+        count = len(s["frames"])
+        print(f"crowd preview: wrote {s['output']} ({s['kind']}, {count} frame{'s' * (count != 1)} "
+              f"{s['frames'][0]}..{s['frames'][-1]}, {s['width']}x{s['height']}; render "
+              f"{s['render_seconds'] / count:.3f} s/frame, encode {s['encode_seconds'] / count:.3f} s/frame)")
+    if args.plot is not None:
+        from .diagnostics import plot_diagnostics
+
+        d = plot_diagnostics(args.cache, args.plot)
+        missing = f"; not in the cache: {', '.join(d['missing'])}" if d["missing"] else ""
+        print(f"crowd preview: wrote {d['path']} ({d['frames']} frames: {', '.join(d['plotted'])}{missing})")
+    return 0
+
+
+COMMANDS = {"preview": _preview}
