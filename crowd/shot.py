@@ -242,6 +242,10 @@ class Shot:
         period = 1.0 / shot.fps
         start_index = 0
         if resume is None:
+            # The rest state of the first frame, so its elastic energy (and the first substep count) is
+            # measured against the pose the character is in, not against the mesh's rest shape.
+            self._set_rest_state(control, t_first, rest_weight)
+            stats["rest_time"] = t_first
             self._emit(on_frame, 0, t_first, state, control, targets, stats, {"substeps": 0, "contacts": 0})
         else:
             start_index = self._restore(resume, state, control, stats, rest_weight, targets,

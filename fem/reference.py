@@ -204,7 +204,7 @@ class ReferenceArena:
         x_new = x + dt * w
         f, frames = self.elastic_forces(x_new)
         rhs = self.mass[:, None] * w + h * (f + self._external() + self.damping_forces(v - w, frames))
-        v_new, _ = self.solve_damping(frames, rhs, 2.0 * w - v, h, tolerance=tolerance, max_iterations=max_iterations)
+        v_new, _ = self.solve_damping(frames, rhs, rhs / self.mass[:, None], h, tolerance=tolerance, max_iterations=max_iterations)
         v_new[self.pinned] = self.pin_velocity[self.pinned]
         if volume is not None:
             v_new = self._project_volume(volume, x_new, v_new, dt, False)

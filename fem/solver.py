@@ -39,10 +39,6 @@ from . import solver_kernels as sk
 from .model import Control, Model, State
 
 
-#: Damping-CG iterations between convergence checks (each check is a host-device wait).
-CG_CHECK_EVERY = 4
-
-
 class SimulationError(RuntimeError):
     """The state became non-finite; the message names the bodies and the step."""
 
@@ -143,9 +139,10 @@ class Solver:
         # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x)
         sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._rhs)
-        # Initial guess: the explicit kick M^-1 rhs, so the solve resolves the damping only and its
-        # unresolved part (up to cg_tolerance of its start) is not a share of the elastic and gravity kick,
-        # which the velocity update would carry into v^{n+1}.
+        # Initial guess: the explicit kick M^-1 rhs. Its residual h D M^-1 rhs is the damping's alone: no net
+        # force or torque, and with the mass preconditioner CG keeps it so, so momentum and angular momentum
+        # are exact however early CG stops; and what CG leaves unresolved is a share of the damping only, not
+        # of the elastic and gravity kick (a free fall is exact).
         sk.explicit_kick(m, self._rhs, self._w)
         it_pos = self._solve_damping(control, state_in.x, self._w, h)
         contacts = 0
@@ -170,10 +167,8 @@ class Solver:
         sk.difference(state_in.v, self._w, self._p)
         fk.damping_tet_forces(m, control, x1, self._p, self._tet_u, self._tet_v, self._tet_force)
         sk.velocity_rhs(m, control, self._w, self._force, self._tet_force, *g, h, self._rhs)
-        # Initial guess 2 v^{n+1/2} - v^n: the second half kick repeats the first. It is PhysBAM's guess for its
-        # midpoint unknown, so the solve starts as close; starting from v^{n+1/2} leaves each solve's
-        # unresolved part (up to cg_tolerance of a whole half kick) in the velocities.
-        sk.difference(self._w, self._p, self._w)
+        # Initial guess: the explicit kick M^-1 rhs, as for the position solve.
+        sk.explicit_kick(m, self._rhs, self._w)
         if contacts:
             ck.velocity_constraints(control, cons)
         it_vel = self._solve_damping(control, x1, self._w, h)
@@ -291,19 +286,16 @@ class Solver:
         m = self.model
         sk.set_initial_guess(self._constraints, guess, self._w)
         self._apply(control, x, self._w, h, self._ap)
-        sk.cg_start(m, self._constraints, self._rhs, self._ap, self._r, self._z, self._p, self.cg_tolerance,
-                    self._cg_floor, self._chunk, self._chunk_aux, self._body_rz, self._body_threshold,
-                    self._body_active)
-        if sk.count_active(self._body_active) == 0:
+        active = sk.cg_start(m, self._constraints, self._rhs, self._ap, self._r, self._z, self._p,
+                             self.cg_tolerance, self._cg_floor, self._chunk, self._chunk_aux, self._body_rz,
+                             self._body_threshold, self._body_active)
+        if active == 0:
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):
             fk.damping_tet_forces(m, control, x, self._p, self._tet_u, self._tet_v, self._tet_force)
             sk.cg_apply_alpha(m, self._constraints, self._tet_force, self._p, h, self._ap, self._chunk,
                               self._body_rz, self._body_active, self._body_alpha)
-            sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._chunk, self._body_rz,
-                         self._body_threshold, self._body_active, self._body_alpha)
-            # Counting the active bodies waits for the device; bodies that converged are frozen, so checking
-            # only every few iterations changes nothing but the number of waits.
-            if iteration % CG_CHECK_EVERY == 0 and sk.count_active(self._body_active) == 0:
+            if sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._chunk, self._body_rz,
+                            self._body_threshold, self._body_active, self._body_alpha) == 0:
                 return iteration
         return self.cg_max_iterations

@@ -80,11 +80,15 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
 def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template(),
              r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float, floor: float,
              chunk_out: ti.template(), chunk_aux: ti.template(), body_rz: ti.template(),
-             body_threshold: ti.template(), body_active: ti.template()):
+             body_threshold: ti.template(), body_active: ti.template()) -> ti.i32:
     """r = S (rhs - A w) (``applied`` = A w for the initial guess), z = p = M^-1 r; per-body thresholds.
+    Returns the number of bodies still active.
 
-    tolerance: relative reduction of the residual. floor: residual relative to the right-hand side below
-    which round-off dominates (a few machine epsilons).
+    tolerance: relative reduction of the residual (mass norm). floor: residual relative to the right-hand
+    side below which round-off dominates (a few machine epsilons). The preconditioner must stay the mass:
+    then every search direction's momentum sum m p equals the residual's, the residual keeps zero net force
+    and torque, and the solution conserves linear and angular momentum however early CG stops (a Jacobi
+    preconditioner with the damping diagonal cut the iterations by 40 % but broke momentum by 1e-7 relative).
     """
     for c in model.chunk_start:
         rz = 0.0
@@ -106,13 +110,18 @@ def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), appl
         body_threshold[b] = ti.max(tolerance * tolerance * rz, floor * floor * _body_sum(model, chunk_aux, b))
         body_rz[b] = rz
         body_active[b] = 1 if rz > body_threshold[b] else 0
+    active = 0
+    for b in body_active:
+        active += body_active[b]  # integer sum: exact in any order
+    return active
 
 
 @ti.kernel
 def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(), w: ti.template(), r: ti.template(),
-              z: ti.template(), chunk_out: ti.template(), body_rz: ti.template(), body_threshold: ti.template(),
-              body_active: ti.template(), body_alpha: ti.template()):
-    """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p (no return value, so no host wait)."""
+              z: ti.template(), chunk_out: ti.template(), body_rz: ti.template(),
+              body_threshold: ti.template(), body_active: ti.template(), body_alpha: ti.template()) -> ti.i32:
+    """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p; returns the bodies still active (on the
+    CPU a launch waits for its kernel anyway, so the convergence test costs no extra launch)."""
     for c in model.chunk_start:
         s = 0.0
         alpha = body_alpha[model.vertex_body[model.chunk_start[c]]]  # a chunk lies inside one body
@@ -135,13 +144,9 @@ def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(), w: ti.t
         b = model.vertex_body[i]
         if body_active[b] != 0:
             p[i] = z[i] + body_alpha[b] * p[i]
-
-
-@ti.kernel
-def count_active(body_active: ti.template()) -> ti.i32:
     active = 0
     for b in body_active:
-        active += body_active[b]  # integer sum: exact in any order
+        active += body_active[b]
     return active
 
 
