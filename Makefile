@@ -32,6 +32,9 @@ bench: $(STAMP)
 	$(PY) bench/volume_step.py
 	$(PY) bench/contact_step.py
 	$(PY) bench/crowd_frame.py
+	$(PY) bench/preview_render.py
+	@test -f out/demo/shot.h5 || $(MAKE) demo
+	$(PY) bench/output_overhead.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache examples/.crowd-cache

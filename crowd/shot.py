@@ -176,6 +176,10 @@ class Shot:
 
     def resolved_json(self) -> dict:
         data = scene_to_json(self.scene)
+        if data.get("path"):
+            # Absolute, so what the scene names relative to itself (mesh colliders) resolves from the cache
+            # wherever an export or preview runs.
+            data["path"] = str(Path(data["path"]).resolve())
         data["resolved_characters"] = [
             {"name": i.config.name, "asset": i.config.settings.asset, "cycle": i.config.cycle,
              "offset": i.config.offset, "speed": i.config.speed, "mirror": i.config.mirror, "scale": i.config.scale,
