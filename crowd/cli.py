@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="replace an earlier run's outputs")
     run.add_argument("--resume", action="store_true",
                      help="continue an interrupted run in the output folder from its last checkpoint")
+    run.add_argument("--from-frame", type=int, default=None,
+                     help="re-simulate the output folder's cache from the checkpoint at or before this frame "
+                          "with the scene as edited now, keeping the earlier frames (a new take)")
     run.add_argument("--frame-start", type=int, default=None, help="first frame (inclusive)")
     run.add_argument("--frame-end", type=int, default=None, help="last frame (inclusive)")
     run.add_argument("--obj", action="store_true", help="also write <character>_####.obj per frame")
@@ -184,8 +187,8 @@ def _run_shot(args) -> int:
                          f"{scene.shot.frame_end} (the scene's inclusive range), got {first} and {last}")
     backend.init(arch=args.arch or scene.solver.arch, precision=args.precision or scene.solver.precision,
                  threads=args.threads or scene.solver.threads)
-    summary = run_shot(scene, args.output, overwrite=args.overwrite, resume=args.resume, cache_dir=args.cache_dir,
-                       frame_start=first, frame_end=last, obj=args.obj or None)
+    summary = run_shot(scene, args.output, overwrite=args.overwrite, resume=args.resume, from_frame=args.from_frame,
+                       cache_dir=args.cache_dir, frame_start=first, frame_end=last, obj=args.obj or None)
     print(format_shot_summary(summary, args.output or scene.output.folder))
     return 0
 
@@ -208,7 +211,11 @@ def format_shot_summary(s: dict, folder) -> str:
     for c in s["per_character"]:
         lines.append(f"  {c['name']:<20} {c['asset']:<16} {c['cycle']:<9} {c['mode']:<10} {c['displacement']:9.3f}"
                      f"   {c['max_local_deviation']:9.3f}")
-    if s.get("resumed_after_frame") is not None:
+    if s.get("take", 1) > 1:
+        after = s.get("resumed_after_frame")
+        kept = f"frames up to {after} kept, later ones" if after is not None else "every frame"
+        lines.append(f"  take {s['take']}: {kept} re-simulated with the scene as it is now")
+    elif s.get("resumed_after_frame") is not None:
         lines.append(f"  resumed after frame {s['resumed_after_frame']} (its checkpoint); earlier frames kept")
     lines.append(f"  wrote shot.h5, scene.resolved.json and summary.json to {folder}")
     return "\n".join(lines)

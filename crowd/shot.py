@@ -443,8 +443,9 @@ def _run_info(checkpoint_every: int) -> dict:
             "threads": int(cfg.threads or os.cpu_count() or 1), "checkpoint_every": int(checkpoint_every)}
 
 
-def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool = False, cache_dir=None,
-             frame_start=None, frame_end=None, obj: bool | None = None) -> dict:
+def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool = False,
+             from_frame: int | None = None, cache_dir=None, frame_start=None, frame_end=None,
+             obj: bool | None = None) -> dict:
     """Build and run a shot, writing ``shot.h5`` (flushed every frame, a checkpoint every
     ``scene.output.checkpoint_every`` frames), ``scene.resolved.json``, ``summary.json`` and with obj
     ``<name>_####.obj`` into the output folder. Returns the summary.
@@ -452,18 +453,28 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
     resume: continue the interrupted run in the output folder from its last checkpoint. The scene, frame
     range and precision must be those of that run (checked through the cache's config hash); the result is
     the same, bit for bit on CPU, as a run that was never interrupted.
+
+    from_frame: re-simulate the cache in the output folder from the checkpoint at or before this shot frame,
+    with ``scene`` as it is now (edited settings allowed; the same characters, frame range and precision):
+    the frames up to the checkpoint stay bit for bit, the later ones are simulated again as a new take
+    (recorded in the cache's ``takes`` and ``frames/take``).
     """
     from . import outputs
     from .shot_cache import ShotCacheWriter, config_hash, read_checkpoint
 
     if resume and overwrite:
         raise ValueError("--resume and --overwrite: choose one (resume continues the cache, overwrite replaces it)")
+    if from_frame is not None and (resume or overwrite):
+        raise ValueError("--from-frame: not with --resume or --overwrite (it re-simulates part of the cache)")
+    resim = from_frame is not None
     folder_name = output if output is not None else scene.output.folder
     first = scene.shot.frame_start if frame_start is None else frame_start
     last = scene.shot.frame_end if frame_end is None else frame_end
     cache_path = Path(folder_name) / "shot.h5"
-    if resume:
+    if resume or resim:
         info = _check_resumable(cache_path, first, last)
+        if resim and not first <= from_frame <= last:
+            raise ValueError(f"--from-frame {from_frame}: expected a frame in {first}..{last}")
     shot = Shot(scene, cache_dir=cache_dir)
     resolved = shot.resolved_json()
     run_info = _run_info(scene.output.checkpoint_every)
@@ -486,6 +497,23 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
         cache = ShotCacheWriter.reopen(cache_path)
         log.info("%s: resuming after frame %s", cache_path,
                  first + checkpoint["index"] if checkpoint is not None else "none (no checkpoint: from the start)")
+    elif resim:
+        if info["precision"] != run_info["precision"]:
+            raise ValueError(f"{cache_path}: --from-frame: the cache was simulated in {info['precision']}, this "
+                             f"run is {run_info['precision']}; use solver.precision = \"{info['precision']}\"")
+        folder = Path(folder_name)
+        _check_same_characters(cache_path, shot)
+        checkpoint = read_checkpoint(cache_path, before=from_frame - first + 1)
+        if checkpoint is None and from_frame > first:
+            raise ValueError(f"{cache_path}: --from-frame {from_frame}: no checkpoint at or before that frame "
+                             f"(checkpoints every {scene.output.checkpoint_every} frames; the cache has them after "
+                             f"frames {_checkpoint_frames(cache_path)}); use --from-frame {first} to re-simulate all")
+        after = -1 if checkpoint is None else int(checkpoint["index"])
+        cache = ShotCacheWriter.reopen(cache_path)
+        take = cache.start_take(after, resolved)
+        (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
+        log.info("%s: take %d re-simulates frames %d..%d (frames up to %d kept)", cache_path, take,
+                 first + after + 1, last, first + after)
     else:
         folder = outputs.prepare_output_folder(folder_name, overwrite=overwrite)
         (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
@@ -506,11 +534,33 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
         summary = shot.run(on_frame=on_frame, on_checkpoint=cache.write_checkpoint,
                            checkpoint_every=scene.output.checkpoint_every, frame_start=first, frame_end=last,
                            resume=checkpoint)
+    summary["take"] = cache.take
     summary["outputs"] = {"cache": "shot.h5", "scene": "scene.resolved.json", "summary": "summary.json"}
     tmp = folder / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(folder / "summary.json")
     return summary
+
+
+def _check_same_characters(path: Path, shot: Shot) -> None:
+    """A re-sim continues the cache's characters: the same names in the same order, with the same surfaces."""
+    from .shot_cache import read_shot_cache
+
+    cached = read_shot_cache(path)["characters"]
+    now = {i.config.name: len(i.character.rest_surface) for i in shot.instances}
+    was = {name: len(c["rest_points"]) for name, c in cached.items()}
+    if list(now) != list(was) or now != was:
+        raise ValueError(f"{path}: --from-frame: the scene's characters ({', '.join(now)}) are not the cache's "
+                         f"({', '.join(was)}) with the same surfaces; a re-sim keeps the characters (start over "
+                         f"with --overwrite)")
+
+
+def _checkpoint_frames(path: Path) -> str:
+    from .shot_cache import read_shot_cache
+
+    shot = read_shot_cache(path)
+    frames = [shot["frame_start"] + i for i in shot["checkpoints"]]
+    return ", ".join(map(str, frames)) if frames else "none"
 
 
 def _check_resumable(path: Path, first: int, last: int) -> dict:

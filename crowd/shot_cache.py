@@ -10,7 +10,11 @@ Layout (``docs/scenes.md``), format ``crowdsim.shot``, version 1:
   (frame_count, 3) float64 [m], ``local_deviation`` (frame_count,) float64 [m] (max distance of the surface
   from the placed animation); attributes ``asset``, ``cycle``, ``mode``;
 - per frame ``frames/``: ``substeps``, ``contacts`` (vertex contacts between characters) (frame_count,) int32,
-  ``kinetic_energy``, ``elastic_energy`` [J] and ``seconds`` (wall time of the frame) (frame_count,) float64;
+  ``kinetic_energy``, ``elastic_energy`` [J] and ``seconds`` (wall time of the frame) (frame_count,) float64,
+  ``take`` (frame_count,) int32: which take wrote the frame;
+- ``takes`` (root attribute, JSON list): one entry per take (``take``, ``first_frame`` it simulated,
+  ``config_hash``, ``started`` (UTC, ISO 8601), ``scene`` (its resolved scene)); take 1 is the first run, each
+  ``crowd run --from-frame`` adds one; the root ``scene`` and ``config_hash`` are the latest take's;
 - ``checkpoints/<index>`` (index: 0-based frame, 6 digits) every ``checkpoint_every`` frames: the whole
   simulation state after that frame (``x``, ``v`` in the kernel precision, ``body_acceleration``,
   ``placement_rotation`` (characters, 3, 3), NaN where none, ``deviation``, ``start_centroids``; attributes
@@ -34,7 +38,7 @@ from .surface_cache import StreamingCache, open_cache
 FORMAT = "crowdsim.shot"
 FORMAT_VERSION = 2
 FRAME_FIELDS = (("substeps", np.int32), ("contacts", np.int32), ("kinetic_energy", np.float64),
-                ("elastic_energy", np.float64), ("seconds", np.float64))
+                ("elastic_energy", np.float64), ("seconds", np.float64), ("take", np.int32))
 CHECKPOINT_ARRAYS = ("x", "v", "body_acceleration", "placement_rotation", "deviation", "start_centroids")
 CHECKPOINT_ATTRS = ("index", "rest_time", "step_count", "substeps", "contacts", "max_depth", "max_kinetic")
 
@@ -65,6 +69,8 @@ class ShotCacheWriter(StreamingCache):
                         "character_names": json.dumps([c["name"] for c in characters])})
         for key, value in (run_info or {}).items():
             f.attrs[key] = value if isinstance(value, (str, int, float)) else json.dumps(value)
+        f.attrs["takes"] = json.dumps([_take(1, frame_start, scene_json)])
+        self.take = 1
         group = f.create_group("characters")
         for c in characters:
             g = group.create_group(c["name"])
@@ -95,9 +101,27 @@ class ShotCacheWriter(StreamingCache):
         self.path = Path(path)
         self._file = h5py.File(self.path, "r+")
         self.frame_count = int(self._file.attrs["frame_count"])
+        self.take = len(json.loads(self._file.attrs["takes"]))
         self._file.attrs["complete"] = False
         self._file.flush()
         return self
+
+    def start_take(self, after_index: int, scene_json: dict) -> int:
+        """Begin a new take that re-simulates every frame after ``after_index`` (-1: all of them) with the
+        scene ``scene_json``: later frames and checkpoints no longer count (``frames_done`` drops to
+        ``after_index + 1``), earlier ones are kept as they are. Returns the take's number."""
+        f = self._file
+        takes = json.loads(f.attrs["takes"])
+        self.take = len(takes) + 1
+        takes.append(_take(self.take, int(f.attrs["frame_start"]) + after_index + 1, scene_json))
+        group = f["checkpoints"]
+        for name in list(group.keys()):
+            if name.startswith(".") or int(name) > after_index:
+                del group[name]
+        f.attrs.update({"takes": json.dumps(takes), "scene": json.dumps(scene_json),
+                        "config_hash": config_hash(scene_json), "frames_done": after_index + 1})
+        f.flush()
+        return self.take
 
     def write_frame(self, index: int, rows, frame: dict | None = None) -> None:
         """Frame ``index`` (0-based); rows: per character (name, points (S, 3), centroid (3,), deviation);
@@ -109,8 +133,9 @@ class ShotCacheWriter(StreamingCache):
             g["points"][index] = np.asarray(points, np.float32)
             g["centroid"][index] = centroid
             g["local_deviation"][index] = deviation
+        frame = {**(frame or {}), "take": self.take}
         for name, _ in FRAME_FIELDS:
-            if frame is not None and name in frame:
+            if name in frame:
                 self._file["frames"][name][index] = frame[name]
         self._file.attrs["frames_done"] = max(int(self._file.attrs["frames_done"]), index + 1)
         self._file.flush()
@@ -132,6 +157,14 @@ class ShotCacheWriter(StreamingCache):
         self._file.flush()
         group.move(tmp, name)
         self._file.flush()
+
+
+def _take(number: int, first_frame: int, scene_json: dict) -> dict:
+    import datetime
+
+    return {"take": number, "first_frame": int(first_frame), "config_hash": config_hash(scene_json),
+            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "scene": scene_json}
 
 
 def read_checkpoint(path, *, before: int | None = None) -> dict | None:
@@ -171,4 +204,5 @@ def read_shot_cache(path) -> dict:
         return {"fps": float(f.attrs["fps"]), "frame_start": int(f.attrs["frame_start"]), "frames_done": done,
                 "frame_count": int(f.attrs["frame_count"]), "complete": bool(f.attrs["complete"]),
                 "scene": json.loads(f.attrs["scene"]), "config_hash": str(f.attrs.get("config_hash", "")),
+                "takes": json.loads(f.attrs.get("takes", "[]")),
                 "frames": frames, "checkpoints": sorted(checkpoints), "characters": characters}
