@@ -12,9 +12,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import re
-import uuid
 import warnings
 from pathlib import Path
 
@@ -22,6 +19,8 @@ import numpy as np
 
 from fem.mesh import TetMesh
 from fem.meshing import MeshReport, SurfaceMeshing, mesh_surface
+
+from .npz_store import atomic_savez, entry_name
 
 #: Bump when the mesher's output for the same input changes (stuffing rules, warp alphas, embedding).
 MESHER_VERSION = "stuffing-1"
@@ -38,24 +37,10 @@ def cache_key(vertices, faces, *, edge_length: float | None) -> str:
     return digest.hexdigest()
 
 
-def _file_name(name: str, key: str) -> str:
-    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "surface"
-    return f"{safe}-{key[:24]}.npz"
-
-
 def _save(path: Path, meshing: SurfaceMeshing, key: str) -> None:
-    temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(temporary, "wb") as handle:
-            np.savez(handle, key=np.array(key), vertices=meshing.mesh.vertices, tets=meshing.mesh.tets,
-                     surface_tets=meshing.surface_tets, surface_weights=meshing.surface_weights,
-                     report=np.array(json.dumps(dataclasses.asdict(meshing.report))))
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
+    atomic_savez(path, key=np.array(key), vertices=meshing.mesh.vertices, tets=meshing.mesh.tets,
+                 surface_tets=meshing.surface_tets, surface_weights=meshing.surface_weights,
+                 report=np.array(json.dumps(dataclasses.asdict(meshing.report))))
 
 
 def _load(path: Path, key: str, name: str) -> SurfaceMeshing:
@@ -83,7 +68,7 @@ def cached_mesh_surface(vertices, faces, *, edge_length: float | None = None, na
     faces = np.asarray(faces)
     key = cache_key(vertices, faces, edge_length=edge_length)
     folder = Path(cache_dir)
-    path = folder / _file_name(name, key)
+    path = folder / entry_name(name, key)
     if path.is_file():
         try:
             return _load(path, key, name)

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import layouts
 from .config import ConfigError
+from .overrides import apply_overrides
 from .scene import CharacterConfig, LayoutConfig, Scene
 
 
@@ -61,6 +62,7 @@ def resolve_characters(scene: Scene, asset_getter) -> list[CharacterConfig]:
     if duplicate:
         raise ConfigError(f"{scene.path}: character name {duplicate[0]!r} is used twice (a [[character]] and a "
                           f"layout's generated name?)")
+    configs = apply_overrides(configs, scene.overrides, where=scene.path)
     resolved = []
     for index, config in enumerate(configs):
         asset = asset_getter(config.settings.asset, config.settings.edge_length)

@@ -144,6 +144,7 @@ class Scene:
     layouts: tuple
     colliders: tuple
     output: OutputConfig
+    overrides: tuple = ()  # crowd.overrides.OverrideConfig, applied after the layouts expand
 
 
 def _settings(table: Table | None, base: CharacterSettings) -> CharacterSettings:
@@ -311,6 +312,9 @@ def parse_scene(data: dict, *, path="scene") -> Scene:
     output = OutputConfig(folder=output_t.string("folder", f"out/{shot.name}"), obj=output_t.boolean("obj", False),
                           checkpoint_every=output_t.number("checkpoint_every", 10, minimum=0, integer=True))
     output_t.finish()
+    from .overrides import parse_override
+
+    overrides = tuple(parse_override(t, i) for i, t in enumerate(root.tables("override")))
     root.finish()
     if not characters and not layouts:
         raise ConfigError(f"{path}: the scene has no [[character]] and no [[layout]]; expected at least one")
@@ -319,7 +323,7 @@ def parse_scene(data: dict, *, path="scene") -> Scene:
     if duplicate:
         raise ConfigError(f"{path}: character.name: {duplicate[0]!r} is used by more than one character")
     return Scene(path=str(path), shot=shot, solver=solver, characters=characters, layouts=layouts,
-                 colliders=colliders, output=output)
+                 colliders=colliders, output=output, overrides=overrides)
 
 
 def read_scene(path) -> Scene:

@@ -95,6 +95,17 @@ class Instance:
         return values
 
 
+def character_paint(character: Character, settings) -> dict:
+    """The painted parameters of one placed character: {parameter: per-tet values (tet_count,)} for the
+    material and targeting parameters, per-vertex for ``rest_weight`` (see :func:`crowd.secondary.paint_character`),
+    after each brush and the surface-to-interior diffusion; {} when nothing is painted."""
+    from .secondary import PaintSpec, paint_character
+
+    specs = {name: PaintSpec(brushes=brushes) for name, brushes in settings.paint}
+    bases = {name: getattr(settings, name) if name != "rest_weight" else 1.0 for name in specs}
+    return paint_character(character, bases, specs) if specs else {}
+
+
 class Shot:
     """A built shot (arena, solver, colliders, contact), ready to :meth:`run`. Taichi must be initialised."""
 
@@ -130,7 +141,7 @@ class Shot:
             material = HardeningCorotated(youngs_modulus=s.youngs_modulus, poisson_ratio=s.poisson_ratio,
                                           density=s.density, hardening_strain=s.hardening_strain,
                                           hardening_factor=s.hardening_factor)
-            instance.paint = self._paint(character, s)
+            instance.paint = character_paint(character, s)
             q, _ = instance.pose(0.0)
             x0, _ = instance.placed_by_layout(q, np.zeros_like(q))
             builder.add_body(mesh, material, name=config.name, damping=s.damping, positions=x0,
@@ -166,14 +177,6 @@ class Shot:
                                                 base=Path(self.scene.path).parent)
         return self.assets[cache_key]
 
-    @staticmethod
-    def _paint(character: Character, settings) -> dict:
-        from .secondary import PaintSpec, paint_character
-
-        specs = {name: PaintSpec(brushes=brushes) for name, brushes in settings.paint}
-        bases = {name: getattr(settings, name) if name != "rest_weight" else 1.0 for name in specs}
-        return paint_character(character, bases, specs) if specs else {}
-
     def resolved_json(self) -> dict:
         data = scene_to_json(self.scene)
         if data.get("path"):
@@ -184,7 +187,8 @@ class Shot:
             {"name": i.config.name, "asset": i.config.settings.asset, "cycle": i.config.cycle,
              "offset": i.config.offset, "speed": i.config.speed, "mirror": i.config.mirror, "scale": i.config.scale,
              "position": list(i.config.position), "heading": i.config.heading, "mode": i.config.settings.mode,
-             "tets": i.character.mesh.tet_count} for i in self.instances]
+             "tets": i.character.mesh.tet_count, "settings": scene_to_json(i.config.settings)}
+            for i in self.instances]
         return data
 
     # -- the frame loop -------------------------------------------------------------------------------------

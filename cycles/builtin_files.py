@@ -18,6 +18,7 @@ import warnings
 from pathlib import Path
 
 from .builtin import BUILTIN_CYCLES, builtin_character, builtin_cycle
+from .builtin_shape import proportions
 from .builtin_motions import MOTIONS
 from .io import write_cycle
 from .library import CycleLibrary
@@ -78,7 +79,7 @@ def builtin_library(cache_dir, *, variant: str = "round") -> CycleLibrary:
     """The built-in library of a variant, from ``cache_dir/builtin-<variant>-<GENERATOR_VERSION>``: made on first
     use, reused while it is current and readable, made again when stale or corrupt (with a warning)."""
     cache_dir = Path(cache_dir)
-    builtin_character(variant)  # an unknown variant fails here, before anything is written
+    proportions(variant)  # an unknown variant fails here, before anything is built or written
     folder = cache_dir / f"builtin-{variant}-{GENERATOR_VERSION}"
     if folder.is_dir():
         library = _current_library(folder, variant)

@@ -123,3 +123,38 @@ def test_resim_refuses_other_characters_and_frames_without_a_checkpoint(setup, t
     with pytest.raises(ValueError, match="expected a frame in 1..9"):
         run_shot(scene(), out, from_frame=12)
     assert (out / "shot.h5").read_bytes() == before  # a refused re-sim leaves the cache as it was
+
+
+OVERRIDE = """
+[[override]]
+characters = ["b"]
+target_stiffness = 100.0
+"""
+
+
+def test_override_table_is_the_same_edit_and_recomputes_nothing_cached(setup, monkeypatch):
+    """An ``[[override]]`` of b's stiffness re-sims exactly like editing b's own table, and reads the tet
+    mesh and the extended cycle from the content-hashed caches (computing either would raise here)."""
+    import crowd.assets
+    import crowd.mesh_cache
+    from crowd.scene import read_scene
+    from crowd.shot import run_shot
+
+    folder, scene = setup
+    edited = _copy(folder, "edited_table")
+    run_shot(scene(stiffness=100.0, name="edited_table"), edited, from_frame=5)
+    path = folder / "override.toml"
+    path.write_text(SCENE.format(cache=folder / "cache", asset=folder / "blob", stiffness=900.0) + OVERRIDE)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("recomputed something the caches hold")
+
+    monkeypatch.setattr(crowd.assets.AssetCycle, "compute", refuse)
+    monkeypatch.setattr(crowd.mesh_cache, "mesh_surface", refuse)
+    overridden = _copy(folder, "override")
+    run_shot(read_scene(path), overridden, from_frame=5)
+    a, b = read_shot_cache(edited / "shot.h5"), read_shot_cache(overridden / "shot.h5")
+    for name in ("a", "b"):
+        assert np.array_equal(a["characters"][name]["points"], b["characters"][name]["points"])
+    resolved = json.loads((overridden / "scene.resolved.json").read_text())["resolved_characters"]
+    assert [c["settings"]["target_stiffness"] for c in resolved] == [900.0, 100.0]
