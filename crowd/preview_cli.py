@@ -25,6 +25,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--fov", type=float, default=40.0, help="vertical field of view [deg] (default 40)")
     p.add_argument("--plot", default=None, help="also write the diagnostics plot to this PNG")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    p.add_argument("--follow", action="store_true",
+                   help="render frames as a running shot writes them (a folder also gets latest.png; a .png is "
+                        "replaced by each new frame; an .mp4 is finished when the shot ends)")
+    p.add_argument("--poll", type=float, default=0.5, help="--follow: seconds between looks at the cache (0.5)")
+    p.add_argument("--timeout", type=float, default=300.0,
+                   help="--follow: stop after this many seconds without a new frame (default 300)")
 
 
 def _preview(args) -> int:
@@ -41,6 +47,8 @@ def _preview(args) -> int:
             raise ValueError(f"--plot {plot}: expected a .png file")
         if plot.exists() and not args.overwrite:
             raise FileExistsError(f"{plot}: already exists; pass --overwrite to replace it (--plot)")
+    if args.follow:
+        return _follow(args)
     if args.output is not None:
         from .render.preview import write_preview
 
@@ -59,6 +67,36 @@ def _preview(args) -> int:
         missing = f"; not in the cache: {', '.join(d['missing'])}" if d["missing"] else ""
         print(f"crowd preview: wrote {d['path']} ({d['frames']} frames: {', '.join(d['plotted'])}{missing})")
     return 0
+
+
+def _follow(args) -> int:
+    from .render.follow import follow_preview
+
+    if args.output is None:
+        raise ValueError("--follow: give -o/--output (a folder, a .png replaced by each frame, or an .mp4)")
+    if args.still is not None or args.frame_start is not None or args.frame_end is not None:
+        raise ValueError("--follow renders every frame as it is written: not with --still/--frame-start/--frame-end")
+    for option, value in (("--poll", args.poll), ("--timeout", args.timeout)):
+        if not value > 0.0:
+            raise ValueError(f"{option}: expected seconds > 0, got {value}")
+
+    def show(frame, path, complete):
+        print(f"crowd preview: frame {frame} -> {path}", flush=True)
+
+    s = follow_preview(args.cache, args.output, width=args.width, height=args.height, eye=args.camera_eye,
+                       target=args.camera_target, fov=args.fov, poll=args.poll, timeout=args.timeout,
+                       overwrite=args.overwrite, on_frame=None if args.quiet else show)
+    count = len(s["frames"])
+    how = {"complete": "the shot is complete", "timeout": f"no new frame for {args.timeout:g} s",
+           "interrupted": "interrupted"}[s["stopped"]]
+    print(f"crowd preview: followed {args.cache}: {count} frame{'s' * (count != 1)} rendered to {s['output']} "
+          f"({how})")
+    if args.plot is not None and count:
+        from .diagnostics import plot_diagnostics
+
+        d = plot_diagnostics(args.cache, args.plot)
+        print(f"crowd preview: wrote {d['path']} ({d['frames']} frames: {', '.join(d['plotted'])})")
+    return {"complete": 0, "timeout": 1, "interrupted": 130}[s["stopped"]]
 
 
 COMMANDS = {"preview": _preview}

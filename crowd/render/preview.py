@@ -90,13 +90,14 @@ def make_camera(bounds, width: int, height: int, *, eye=None, target=None, fov: 
 
 
 def render_frames(frames, frame_numbers, *, width: int = 1280, height: int = 720, camera: Camera | None = None,
-                  eye=None, target=None, fov: float = 40.0, label: bool = True):
+                  eye=None, target=None, fov: float = 40.0, label: bool = True, bounds=None):
     """Yield (frame, image (height, width, 3) uint8, seconds to render it) for a :class:`ShotFrames`.
-    ``camera`` None: :func:`make_camera` over every written frame of the shot (``eye``, ``target``, ``fov``)."""
+    ``camera`` None: :func:`make_camera` over ``bounds`` (``eye``, ``target``, ``fov``). bounds: the box
+    (lower, upper) [m] that sizes the ground and the camera (None: every written frame of the shot)."""
     from .renderer import Renderer
     from .shot_scene import ShotScene
 
-    bounds = frames.bounds()
+    bounds = frames.bounds() if bounds is None else bounds
     scene = ShotScene(frames, bounds=bounds)
     camera = camera or make_camera(bounds, width, height, eye=eye, target=target, fov=fov)
     renderer = Renderer(width, height)
