@@ -18,7 +18,7 @@ USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError
 #: Commands defined in their own modules. Each module has ``add_parsers(sub)`` (adds its subcommands to the
 #: argparse subparsers) and ``COMMANDS`` ({command name: handler(args) -> exit status}); both must import
 #: nothing heavy at module level.
-COMMAND_MODULES = ("crowd.export_cli", "crowd.preview_cli")
+COMMAND_MODULES = ("crowd.export_cli", "crowd.preview_cli", "crowd.diff_cli")
 
 
 def _command_modules():

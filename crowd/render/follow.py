@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
-from .preview import burn_frame_number, make_camera, output_kind, require
+from .preview import burn_frame_number, make_camera, output_kind
 
 log = logging.getLogger("crowd.preview")
 
@@ -91,7 +91,7 @@ def follow_preview(cache, output, *, width: int = 1280, height: int = 720, camer
 
     rendered: list[int] = []
     render_seconds, stopped, complete = 0.0, "timeout", False
-    writer = partial = None
+    movie = None
     scene = renderer = frames = None
     next_frame = None
     last_progress = time.monotonic()
@@ -110,12 +110,9 @@ def follow_preview(cache, output, *, width: int = 1280, height: int = 720, camer
                                       vertex_count=scene.vertex_count)
                     next_frame = frames.frame_start
                     if kind == "mp4":
-                        imageio = require("imageio.v2", "an MP4 preview")
-                        require("imageio_ffmpeg", "an MP4 preview")
-                        partial = output.with_name(f".{output.stem}.partial.mp4")
-                        writer = imageio.get_writer(partial, format="FFMPEG", mode="I", fps=frames.fps,
-                                                    codec="libx264", pixelformat="yuv420p", quality=8,
-                                                    macro_block_size=2, ffmpeg_log_level="error")
+                        from .movie import Movie
+
+                        movie = Movie(output, fps=frames.fps)
                 scene.frames = frames
                 if next_frame > frames.frame_end + 1:  # a re-sim went back to its checkpoint
                     next_frame = frames.frame_end + 1
@@ -127,8 +124,8 @@ def follow_preview(cache, output, *, width: int = 1280, height: int = 720, camer
                     burn_frame_number(image, next_frame)
                     render_seconds += time.perf_counter() - started
                     if kind == "mp4":
-                        writer.append_data(image)
-                        path = partial
+                        movie.append(image)
+                        path = movie.partial
                     elif kind == "png":
                         _write_png_atomic(output, image)
                         path = output
@@ -158,11 +155,10 @@ def follow_preview(cache, output, *, width: int = 1280, height: int = 720, camer
     finally:
         if frames is not None:
             frames.close()
-        if writer is not None:
-            writer.close()
+        if movie is not None:
             if rendered:
-                partial.replace(output)
+                movie.finish()
             else:
-                partial.unlink(missing_ok=True)
+                movie.abort()
     return {"output": str(output), "kind": kind, "frames": rendered, "complete": complete, "stopped": stopped,
             "width": width, "height": height, "render_seconds": render_seconds}

@@ -150,26 +150,16 @@ def write_preview(cache, output, *, frame_start=None, frame_end=None, still=None
         images = render_frames(frames, numbers, width=width, height=height, camera=camera, eye=eye,
                                target=target, fov=fov)
         if kind == "mp4":
-            imageio = require("imageio.v2", "an MP4 preview")
-            require("imageio_ffmpeg", "an MP4 preview")
-            partial = output.with_name(f".{output.stem}.partial.mp4")
-            writer = imageio.get_writer(partial, format="FFMPEG", mode="I", fps=frames.fps, codec="libx264",
-                                        pixelformat="yuv420p", quality=8, macro_block_size=2,
-                                        ffmpeg_log_level="error")
-            try:
+            from .movie import Movie
+
+            with Movie(output, fps=frames.fps) as movie:
                 for _, image, seconds in images:
                     render_seconds += seconds
                     started = time.perf_counter()
-                    writer.append_data(image)
+                    movie.append(image)
                     encode_seconds += time.perf_counter() - started
                 started = time.perf_counter()
-                writer.close()
-                encode_seconds += time.perf_counter() - started
-            except BaseException:
-                writer.close()
-                partial.unlink(missing_ok=True)
-                raise
-            partial.replace(output)
+            encode_seconds += time.perf_counter() - started  # the encoder's flush at the end
         else:
             for (_, image, seconds), target in zip(images, targets):
                 render_seconds += seconds

@@ -76,6 +76,15 @@ def test_follow_renders_frames_while_the_shot_runs(tmp_path, taichi_f64):
                                              bounds=bounds):
             assert np.array_equal(_read_png(tmp_path / "live" / f"frame_{frame:04d}.png"), after), frame
     assert np.array_equal(_read_png(tmp_path / "live" / "latest.png"), after)
+    # following a finished shot into a movie renders every frame at once and finishes the movie
+    movie = follow_preview(out / "shot.h5", tmp_path / "live.mp4", width=160, height=120, poll=0.05, timeout=5.0)
+    assert movie["stopped"] == "complete" and movie["frames"] == list(range(1, 11))
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(tmp_path / "live.mp4") as reader:
+        decoded = [frame for frame in reader]
+    assert len(decoded) == 10 and decoded[0].shape == (120, 160, 3)
+    assert not list(tmp_path.glob(".*partial*"))
     # the character moves: not every frame is the same image
     assert not np.array_equal(_read_png(tmp_path / "live" / "frame_0001.png"), after)
 
