@@ -18,7 +18,7 @@ USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError
 #: Commands defined in their own modules. Each module has ``add_parsers(sub)`` (adds its subcommands to the
 #: argparse subparsers) and ``COMMANDS`` ({command name: handler(args) -> exit status}); both must import
 #: nothing heavy at module level.
-COMMAND_MODULES = ("crowd.export_cli", "crowd.preview_cli", "crowd.diff_cli")
+COMMAND_MODULES = ("crowd.export_cli", "crowd.preview_cli", "crowd.diff_cli", "crowd.paint_cli")
 
 
 def _command_modules():
@@ -283,8 +283,8 @@ def _info(args) -> int:
     print("  backends: cpu (default), cuda with --arch cuda where a CUDA device and driver are present")
     print(f"  built-in characters: {', '.join('builtin:' + v for v in BUILTIN_VARIANTS)}; cycles: "
           f"{', '.join(BUILTIN_CYCLES)}")
-    print("  commands: demo, secondary, run, validate, check, layout, info, export, inspect, preview "
-          "(crowd COMMAND --help)")
+    print("  commands: demo, secondary, run, validate, check, layout, info, export, inspect, preview, diff, "
+          "paint-preview (crowd COMMAND --help)")
     return 0
 
 

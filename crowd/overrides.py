@@ -5,7 +5,7 @@ generated. An override selects characters by name or shell pattern (``characters
 and sets any character setting (material, damping, targeting gains, paint, orientation, ...) and the
 per-character keys ``cycle``, ``offset``, ``speed``, ``position``, ``heading`` and ``velocity``. Overrides
 apply in file order, later ones winning, to explicit and generated characters alike, before cycles are
-chosen; every pattern must match at least one character, so a typo is an error, not a silent no-op.
+chosen; an override's ``paint`` replaces the brushes of the parameters it paints and keeps the others'; every pattern must match at least one character, so a typo is an error, not a silent no-op.
 
 Nothing an override does not touch is recomputed: meshes and extended cycles are content-hashed on disk
 (:mod:`crowd.mesh_cache`, :func:`crowd.assets.cached_asset_cycle`), so a material or gain change reuses both.
@@ -85,6 +85,9 @@ def apply_overrides(configs: list, overrides, *, where: str) -> list:
             selected.update(matched)
         for i, config in enumerate(configs):
             if config.name in selected:
-                settings = dataclasses.replace(config.settings, **dict(override.settings))
+                values = dict(override.settings)
+                if "paint" in values:  # per parameter: the override's brushes replace that parameter's only
+                    values["paint"] = tuple(sorted({**dict(config.settings.paint), **dict(values["paint"])}.items()))
+                settings = dataclasses.replace(config.settings, **values)
                 configs[i] = dataclasses.replace(config, settings=settings, **dict(override.character))
     return configs

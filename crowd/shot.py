@@ -95,10 +95,26 @@ class Instance:
         return values
 
 
+def scene_cache_dir(scene: Scene, cache_dir=None) -> Path:
+    """Where a scene's meshes, libraries and extended cycles are cached: ``cache_dir`` when given, else the
+    scene's ``[solver] cache`` relative to the scene file's folder."""
+    root = Path(scene.path).parent if scene.path else Path(".")
+    return Path(cache_dir) if cache_dir is not None else root / scene.solver.cache
+
+
+def scene_asset(scene: Scene, key: str, edge_length, *, cache_dir=None) -> Asset:
+    """The asset ``key`` as a scene names it (a library folder relative to the scene file), meshed at
+    ``edge_length`` [m], from the scene's caches."""
+    return load_asset(key, edge_length=edge_length, cache_dir=scene_cache_dir(scene, cache_dir),
+                      where=f"{scene.path}: asset", base=Path(scene.path).parent)
+
+
 def character_paint(character: Character, settings) -> dict:
-    """The painted parameters of one placed character: {parameter: per-tet values (tet_count,)} for the
-    material and targeting parameters, per-vertex for ``rest_weight`` (see :func:`crowd.secondary.paint_character`),
-    after each brush and the surface-to-interior diffusion; {} when nothing is painted."""
+    """The painted parameters of a character: {parameter: values}, per tet (tet_count,) for the material
+    parameters and ``rest_weight``, per tet vertex (vertex_count,) for ``target_stiffness`` and
+    ``target_damping`` (:data:`crowd.secondary.TET_PAINT` / ``VERTEX_PAINT``), after each brush and the
+    surface-to-interior diffusion; {} when nothing is painted. ``character`` is the asset's own (brushes are in
+    its rest frame); a scaled or mirrored instance has the same tets and vertices, so it takes the values."""
     from .secondary import PaintSpec, paint_character
 
     specs = {name: PaintSpec(brushes=brushes) for name, brushes in settings.paint}
@@ -118,8 +134,7 @@ class Shot:
 
         started = time.perf_counter()
         self.scene = scene
-        root = Path(scene.path).parent if scene.path else Path(".")
-        self.cache_dir = Path(cache_dir) if cache_dir is not None else root / scene.solver.cache
+        self.cache_dir = scene_cache_dir(scene, cache_dir)
         self.assets: dict[str, Asset] = {}
         configs = resolve_characters(scene, self._asset)
         self.instances: list[Instance] = []
@@ -141,7 +156,7 @@ class Shot:
             material = HardeningCorotated(youngs_modulus=s.youngs_modulus, poisson_ratio=s.poisson_ratio,
                                           density=s.density, hardening_strain=s.hardening_strain,
                                           hardening_factor=s.hardening_factor)
-            instance.paint = character_paint(character, s)
+            instance.paint = character_paint(asset.character, s)  # brushes are in the asset's rest frame
             q, _ = instance.pose(0.0)
             x0, _ = instance.placed_by_layout(q, np.zeros_like(q))
             builder.add_body(mesh, material, name=config.name, damping=s.damping, positions=x0,
@@ -172,9 +187,7 @@ class Shot:
     def _asset(self, key: str, edge_length) -> Asset:
         cache_key = f"{key}@{edge_length}"
         if cache_key not in self.assets:
-            self.assets[cache_key] = load_asset(key, edge_length=edge_length, cache_dir=self.cache_dir,
-                                                where=f"{self.scene.path}: asset",
-                                                base=Path(self.scene.path).parent)
+            self.assets[cache_key] = scene_asset(self.scene, key, edge_length, cache_dir=self.cache_dir)
         return self.assets[cache_key]
 
     def resolved_json(self) -> dict:

@@ -47,12 +47,17 @@ def test_overrides_apply_by_name_and_pattern_in_file_order():
            [c.position for c in unchanged if c.name != "crowd_11"]
 
 
-def test_override_paint_replaces_the_characters_paint():
+def test_override_paint_replaces_only_the_parameters_it_paints():
     brush = {"shape": "sphere", "center": [0.0, 1.0, 0.0], "radius": 0.3, "value": 0.0}
-    scene = _scene({"characters": ["crowd_00"], "paint": {"rest_weight": {"brushes": [brush]}}})
-    by_name = {c.name: c for c in _configs(scene)}
-    assert [name for name, _ in by_name["crowd_00"].settings.paint] == ["rest_weight"]
-    assert by_name["crowd_01"].settings.paint == ()
+    stiff = {"shape": "box", "center": [0.0, 1.5, 0.0], "half_extents": [1.0, 0.2, 1.0], "value": 3e5}
+    data = {**BASE, "layout": [{**BASE["layout"][0], "paint": {"youngs_modulus": {"brushes": [stiff]},
+                                                             "rest_weight": {"brushes": [stiff | {"value": 1.0}]}}}],
+            "override": [{"characters": ["crowd_00"], "paint": {"rest_weight": {"brushes": [brush]}}}]}
+    by_name = {c.name: c for c in _configs(parse_scene(data, path="shot.toml"))}
+    paint = dict(by_name["crowd_00"].settings.paint)
+    assert sorted(paint) == ["rest_weight", "youngs_modulus"]
+    assert [b.value for b in paint["rest_weight"]] == [0.0] and [b.value for b in paint["youngs_modulus"]] == [3e5]
+    assert [b.value for b in dict(by_name["crowd_01"].settings.paint)["rest_weight"]] == [1.0]
 
 
 @pytest.mark.parametrize("override, message", [
