@@ -1,15 +1,18 @@
 """FEM substep throughput: the Taichi step against the vectorised numpy twin, measured in the same run.
 
 Prints one table: tet-substeps per second at about 10k, 100k and 1M tets, float32 and float64, for
-``fem.Solver.step`` and for ``fem.reference.ReferenceArena.step`` (the same Newmark step, numpy, one thread of
-Python plus whatever BLAS does), with their ratio, the damping-CG iterations per substep, and this machine's
-memory-copy bandwidth and 3x3 SVD rates measured in the same run (the floor the step is aimed at).
+``fem.Solver.step`` with each 3x3 SVD of ``--svd`` (the SIMD-lane SVD and/or ``ti.svd``, see
+``fem.backend.init``; each in its own process), wall-clock and cpu-norm (work over this process's CPU seconds
+per thread), the time of one elastic force pass (F, SVD, stresses, corner forces), and for
+``fem.reference.ReferenceArena.step`` (the same Newmark step, numpy, one thread of Python plus whatever BLAS
+does), with their ratio, the damping-CG iterations per substep, and this machine's memory-copy bandwidth and
+3x3 SVD rates measured in the same run (the floor the step is aimed at).
 
 Workload: an n^3-cube box of Kuhn tets (0.5 m), spline-hardening corotated flesh (E = 1e5 Pa, nu = 0.3),
 Green damping k_R = 0.002 s, no gravity, an initial squash plus noise so the SVDs are non-trivial,
 dt = 0.5 of the CFL limit. Each precision runs in its own process (Taichi's precision is per process).
 
-    python bench/fem_step.py [--sizes 10k,100k,1M] [--precisions f32,f64] [--threads N]
+    python bench/fem_step.py [--sizes 10k,100k,1M] [--precisions f32,f64] [--svd lanes,scalar] [--threads N]
 """
 
 from __future__ import annotations
@@ -41,24 +44,33 @@ def _workload(cells):
     return mesh, material, x0, v0
 
 
-def _time(fn, min_seconds):
-    """Median seconds per call of ``fn`` over repetitions lasting at least ``min_seconds`` in total."""
+def _time(fn, min_seconds, with_cpu=False):
+    """Median seconds per call of ``fn`` over repetitions lasting at least ``min_seconds`` in total; with
+    ``with_cpu``, also the median CPU seconds of this process per call (all its threads)."""
     fn()  # warm-up (compilation)
-    times = []
+    times, cpus = [], []
     start = time.perf_counter()
     while time.perf_counter() - start < min_seconds or len(times) < 3:
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    if with_cpu:
+        return float(np.median(times)), float(np.median(cpus))
     return float(np.median(times))
 
 
-def _worker(precision, sizes, threads, numpy_max):
+def _worker(precision, svd, sizes, threads, numpy_max):
     from fem import backend
 
-    backend.init(arch="cpu", precision=precision, threads=threads)
+    # "default": whatever backend.init picks (also runs trees from before the svd option existed).
+    config = backend.init(arch="cpu", precision=precision, threads=threads,
+                          **({} if svd == "default" else {"svd": svd}))
+    svd = getattr(config, "svd", "scalar")
+    used_threads = threads or os.cpu_count() or 1
     import taichi as ti
 
+    from fem import force_kernels as fk
     from fem.model import ModelBuilder
     from fem.reference import ReferenceArena, ReferenceBody
     from fem.solver import Solver
@@ -78,10 +90,19 @@ def _worker(precision, sizes, threads, numpy_max):
             solver.step(state, state, control, dt)
             ti.sync()
 
-        seconds = _time(taichi_step, MIN_SECONDS)
+        seconds, cpu_seconds = _time(taichi_step, MIN_SECONDS, with_cpu=True)
         iterations = sum(solver.last_cg_iterations)
-        row = {"size": label, "tets": mesh.tet_count, "precision": precision, "taichi_s": seconds,
-               "cg_iterations": iterations, "numpy_s": None}
+        tet_u, tet_v = (ti.Matrix.field(3, 3, float, mesh.tet_count) for _ in range(2))
+        tet_force = ti.Vector.field(3, float, (mesh.tet_count, 4))
+
+        def elastic_pass():
+            fk.elastic_tet_forces(model, control, state.x, tet_u, tet_v, tet_force)
+            ti.sync()
+
+        elastic_s, elastic_cpu_s = _time(elastic_pass, 0.5 * MIN_SECONDS, with_cpu=True)
+        row = {"size": label, "tets": mesh.tet_count, "precision": precision, "svd": svd, "taichi_s": seconds,
+               "taichi_cpu_norm_s": cpu_seconds / used_threads, "elastic_s": elastic_s,
+               "elastic_cpu_norm_s": elastic_cpu_s / used_threads, "cg_iterations": iterations, "numpy_s": None}
         if mesh.tet_count <= numpy_max:
             dtype = np.float32 if precision == "f32" else np.float64
             ref = ReferenceArena([ReferenceBody(mesh, material, 0.002, "green")], gravity=(0.0, 0.0, 0.0),
@@ -94,8 +115,9 @@ def _worker(precision, sizes, threads, numpy_max):
 
             row["numpy_s"] = _time(numpy_step, MIN_SECONDS)
         rows.append(row)
-        print(f"  {precision} {label}: taichi {seconds * 1e3:.1f} ms/substep", file=sys.stderr, flush=True)
-    rows.append({"floor": True, "precision": precision, **_floor(precision)})
+        print(f"  {precision} {svd} {label}: taichi {seconds * 1e3:.1f} ms/substep", file=sys.stderr,
+              flush=True)
+    rows.append({"floor": True, "precision": precision, "svd": svd, **_floor(precision)})
     print(json.dumps(rows))
 
 
@@ -135,30 +157,37 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="10k,100k,1M")
     parser.add_argument("--precisions", default="f32,f64")
+    parser.add_argument("--svd", default="lanes,scalar",
+                        help="3x3 SVDs to run (lanes, scalar, default), each in its own process")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--numpy-max-tets", type=int, default=1_100_000,
                         help="skip the numpy twin above this many tets")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--worker-svd", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     sizes = [s for s in args.sizes.split(",") if s]
     unknown = [s for s in sizes if s not in SIZES]
     if unknown:
         parser.error(f"--sizes: unknown {unknown}, expected some of {list(SIZES)}")
     if args.worker:
-        _worker(args.worker, sizes, args.threads, args.numpy_max_tets)
+        _worker(args.worker, args.worker_svd, sizes, args.threads, args.numpy_max_tets)
         return
     rows = []
     for precision in args.precisions.split(","):
-        cmd = [sys.executable, os.path.abspath(__file__), "--worker", precision, "--sizes", ",".join(sizes),
-               "--numpy-max-tets", str(args.numpy_max_tets)]
-        if args.threads:
-            cmd += ["--threads", str(args.threads)]
-        out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
-        rows.extend(json.loads(out.strip().splitlines()[-1]))
+        for svd in args.svd.split(","):
+            cmd = [sys.executable, os.path.abspath(__file__), "--worker", precision, "--worker-svd", svd,
+                   "--sizes", ",".join(sizes), "--numpy-max-tets", str(args.numpy_max_tets)]
+            if args.threads:
+                cmd += ["--threads", str(args.threads)]
+            out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
+            rows.extend(json.loads(out.strip().splitlines()[-1]))
     print(f"\nFEM substep, {os.cpu_count()} CPU threads available, {time.strftime('%Y-%m-%d')}")
-    print("| tets | prec | Taichi ms/substep | Taichi M tet-substeps/s | CG it/substep | numpy ms/substep "
-          "| numpy M tet-substeps/s | Taichi / numpy |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("cpu-norm: work over this process's CPU seconds per thread (the rate on dedicated cores; it holds up "
+          "when other jobs time-slice the machine, and reads high where a thread idles during launches)")
+    print("| tets | prec | svd | Taichi ms/substep | Taichi M tet-substeps/s | cpu-norm M tet-substeps/s "
+          "| elastic pass ms | elastic cpu-norm ms | CG it/substep | numpy ms/substep | numpy M tet-substeps/s "
+          "| Taichi / numpy |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if r.get("floor"):
             continue
@@ -168,12 +197,14 @@ def main():
             np_cols = f"{r['numpy_s'] * 1e3:.1f} | {np_rate:.3f} | {rate / np_rate:.1f}x"
         else:
             np_cols = "- | - | -"
-        print(f"| {r['tets']:,} | {r['precision']} | {r['taichi_s'] * 1e3:.1f} | {rate:.3f} | "
-              f"{r['cg_iterations']} | {np_cols} |")
+        print(f"| {r['tets']:,} | {r['precision']} | {r['svd']} | {r['taichi_s'] * 1e3:.1f} | {rate:.3f} | "
+              f"{r['tets'] / r['taichi_cpu_norm_s'] / 1e6:.3f} | {r['elastic_s'] * 1e3:.2f} | "
+              f"{r['elastic_cpu_norm_s'] * 1e3:.2f} | {r['cg_iterations']} | {np_cols} |")
     print("\nFloor measured in this run:")
     for r in rows:
         if r.get("floor"):
-            print(f"- {r['precision']}: memory copy {r['copy_gbs']:.1f} GB/s (numpy, 256 MiB); ti.svd "
+            print(f"- {r['precision']} ({r['svd']} run): memory copy {r['copy_gbs']:.1f} GB/s "
+                  f"(numpy, 256 MiB); ti.svd "
                   f"{r['ti_svd_per_s'] / 1e6:.2f} M/s; numpy svd {r['np_svd_per_s'] / 1e6:.2f} M/s")
 
 

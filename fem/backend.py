@@ -7,6 +7,9 @@ before any :class:`fem.Model` is built.
 Precision is process-wide (Taichi's ``default_fp``): every ``float`` field and every ``float`` in a kernel
 follows it, so the same kernels run in float32 or float64. ``real`` holds the matching Taichi dtype for the
 few calls (``ti.svd``) that need it spelled out.
+
+The 3x3 SVD of the elastic passes is chosen here too (``svd=``): "lanes" (:mod:`fem.svd_kernels`, many tets
+per SIMD register; the default on the CPU) or "scalar" (``ti.svd`` per tet; always on CUDA).
 """
 
 from __future__ import annotations
@@ -28,11 +31,13 @@ class BackendConfig:
     """What :func:`init` was called with.
 
     arch: "cpu" or "cuda". precision: "f32" or "f64". threads: CPU worker threads (None = all cores).
+    svd: "lanes" or "scalar", the 3x3 SVD of the elastic force and energy passes.
     """
 
     arch: str
     precision: str
     threads: int | None
+    svd: str = "lanes"
 
 
 _config: BackendConfig | None = None
@@ -60,15 +65,17 @@ def _cheap_source_positions() -> None:
     context.get_pos_info = get_pos_info
 
 
-def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = None,
+def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = None, svd: str | None = None,
          debug: bool = False, quiet: bool = True) -> BackendConfig:
     """Initialise Taichi once per process.
 
-    Calling it again with the same settings (or ``threads=None``) is a no-op; different settings raise,
-    because fields already allocated would silently keep the old precision.
+    Calling it again with the same settings (or ``threads=None``, ``svd=None``) is a no-op; different settings
+    raise, because fields already allocated would silently keep the old precision.
 
     arch: "cpu" (default) or "cuda". precision: "f32" or "f64". threads: CPU thread count; results are
-    bitwise reproducible for a fixed count. quiet: keep Taichi's banner off stdout.
+    bitwise reproducible for a fixed count. svd: "lanes" (CPU only; the default there) or "scalar"
+    (``ti.svd``; the default and only choice on CUDA), see :mod:`fem.svd_kernels`. quiet: keep Taichi's
+    banner off stdout.
     """
     global _config, real
     if arch not in ("cpu", "cuda"):
@@ -77,9 +84,14 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
         raise ValueError(f"backend precision: expected 'f32' or 'f64', got {precision!r}")
     if threads is not None and (int(threads) != threads or threads < 1):
         raise ValueError(f"backend threads: expected a positive integer or None, got {threads!r}")
-    wanted = BackendConfig(arch, precision, threads)
+    if svd not in (None, "lanes", "scalar"):
+        raise ValueError(f"backend svd: expected 'lanes', 'scalar' or None, got {svd!r}")
+    if svd == "lanes" and arch != "cpu":
+        raise ValueError("backend svd: 'lanes' is CPU-only (it needs LLVM vector code); use 'scalar' on cuda")
+    wanted = BackendConfig(arch, precision, threads, svd or ("lanes" if arch == "cpu" else "scalar"))
     if _config is not None:
-        if (_config.arch, _config.precision) != (arch, precision) or threads not in (None, _config.threads):
+        if (_config.arch, _config.precision) != (arch, precision) or threads not in (None, _config.threads) \
+                or svd not in (None, _config.svd):
             raise RuntimeError(f"taichi is already initialised with {_config}; cannot switch to {wanted} "
                                "in the same process")
         return _config

@@ -12,12 +12,16 @@ with beta = k_R mu, alpha = k_R lam.
 
 Forces are written per tet corner into ``tet_force`` (tet_count, 4) and summed per vertex over the fixed
 incidence order of the Model (no atomics), so results are bitwise reproducible on CPU.
+
+The SVD is ``ti.svd`` per tet, or on the CPU by default the SIMD-lane SVD of :mod:`fem.svd_kernels` in its
+own pass over a per-tet scratch (``backend.init(svd=...)``); both follow :func:`fem.svd.signed_svd`.
 """
 
 
 import taichi as ti
 
 from . import backend
+from . import svd_kernels as sv
 from .material_kernels import energy_density, principal_stress
 
 
@@ -38,24 +42,90 @@ def _store_corner_forces(tet_force: ti.template(), i_tet, G):
     tet_force[i_tet, 3] = f3
 
 
+@ti.func
+def _shape_matrix(model: ti.template(), control: ti.template(), t):
+    """B = Dm^-1 Fp^-1 of tet t, so F = Ds B."""
+    return model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
+
+
+@ti.func
+def _elastic_corner_forces(model: ti.template(), control: ti.template(), t, B, U, sigma, V,
+                           tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+    p_hat = principal_stress(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
+    P = U @ ti.Matrix([[p_hat[0], 0.0, 0.0], [0.0, p_hat[1], 0.0], [0.0, 0.0, p_hat[2]]]) @ V.transpose()
+    volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
+    if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
+        tet_u[t] = U  # the diagonal damping model works in this frame; Green damping recomputes F
+        tet_v[t] = V
+    _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
+
+
+@ti.func
+def _svd_read(svd: ti.types.ndarray(), t):
+    """U, sigma, V of tet t from the lane scratch (fem.svd_kernels rows)."""
+    U = ti.Matrix([[svd[sv.ROW_U + 3 * i + j, t] for j in ti.static(range(3))] for i in ti.static(range(3))])
+    V = ti.Matrix([[svd[sv.ROW_V + 3 * i + j, t] for j in ti.static(range(3))] for i in ti.static(range(3))])
+    sigma = ti.Vector([svd[sv.ROW_SIGMA + i, t] for i in ti.static(range(3))])
+    return U, sigma, V
+
+
 @ti.kernel
-def elastic_tet_forces(model: ti.template(), control: ti.template(), x: ti.template(),
-                       tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
-    """SVD and elastic corner forces of every tet at positions ``x``; keeps U, V where diagonal damping
-    needs them."""
+def elastic_tet_forces_scalar(model: ti.template(), control: ti.template(), x: ti.template(),
+                              tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+    """SVD (``ti.svd``, one tet per loop item) and elastic corner forces of every tet at positions ``x``; keeps
+    U, V where diagonal damping needs them."""
     for t in model.tet_indices:
-        idx = model.tet_indices[t]
-        B = model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
-        F = _edge_matrix(x, idx) @ B
+        B = _shape_matrix(model, control, t)
+        F = _edge_matrix(x, model.tet_indices[t]) @ B
         U, S, V = ti.svd(F, backend.real)
         sigma = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
-        p_hat = principal_stress(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
-        P = U @ ti.Matrix([[p_hat[0], 0.0, 0.0], [0.0, p_hat[1], 0.0], [0.0, 0.0, p_hat[2]]]) @ V.transpose()
-        volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
-        if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
-            tet_u[t] = U  # the diagonal damping model works in this frame; Green damping recomputes F
-            tet_v[t] = V
-        _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
+        _elastic_corner_forces(model, control, t, B, U, sigma, V, tet_u, tet_v, tet_force)
+
+
+@ti.kernel
+def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.template(),
+                          svd: ti.types.ndarray(ndim=2)):
+    """F = Ds B of every tet at positions ``x`` into rows 0-8 of the lane scratch ``svd``."""
+    for t in model.tet_indices:
+        F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            svd[sv.ROW_U + 3 * i + j, t] = F[i, j]
+
+
+@ti.kernel
+def elastic_tet_forces_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
+                                tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+    """Elastic corner forces of every tet from the U, sigma, V of the lane scratch ``svd``."""
+    for t in model.tet_indices:
+        U, sigma, V = _svd_read(svd, t)
+        _elastic_corner_forces(model, control, t, _shape_matrix(model, control, t), U, sigma, V, tet_u, tet_v,
+                               tet_force)
+
+
+def _lane_scratch(model):
+    """The lane scratch (21, tet_count) of ``model``: allocated at its first elastic pass and kept on the Model
+    (``model.svd_scratch``), so it lives and dies with it. One per Model is enough: every user fills and reads
+    it within one call."""
+    svd = getattr(model, "svd_scratch", None)
+    if svd is None:
+        svd = model.svd_scratch = sv.scratch(model.tet_count)
+    return svd
+
+
+def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
+    """SVD and elastic corner forces of every tet at positions ``x`` into ``tet_force`` (tet_count, 4) [N];
+    keeps U, V in ``tet_u``, ``tet_v`` (tet_count, 3, 3) where diagonal damping needs them.
+
+    With ``backend.config().svd == "lanes"``: F per tet, the SIMD-lane SVD (:mod:`fem.svd_kernels`), then the
+    stresses, three launches over a (21, tet_count) scratch; else one ``ti.svd`` kernel.
+    """
+    if backend.config().svd != "lanes":
+        elastic_tet_forces_scalar(model, control, x, tet_u, tet_v, tet_force)
+        return
+    svd = _lane_scratch(model)
+    deformation_gradients(model, control, x, svd)
+    sv.signed_svd_scratch(svd)
+    elastic_tet_forces_from_svd(model, control, svd, tet_u, tet_v, tet_force)
 
 
 @ti.kernel
@@ -101,17 +171,40 @@ def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti
         out[i] = total
 
 
+@ti.func
+def _tet_energy(model: ti.template(), control: ti.template(), t, sigma):
+    volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
+    return volume * energy_density(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
+
+
 @ti.kernel
-def tet_energies(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
-    """Elastic energy of every tet [J] at positions ``x``."""
+def tet_energies_scalar(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
+    """Elastic energy of every tet [J] at positions ``x`` (``ti.svd``)."""
     for t in model.tet_indices:
-        idx = model.tet_indices[t]
-        B = model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
-        F = _edge_matrix(x, idx) @ B
+        F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
         _, S, _ = ti.svd(F, backend.real)
-        sigma = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
-        volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
-        out[t] = volume * energy_density(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
+        out[t] = _tet_energy(model, control, t, ti.Vector([S[0, 0], S[1, 1], S[2, 2]]))
+
+
+@ti.kernel
+def tet_energies_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
+                          out: ti.template()):
+    """Elastic energy of every tet [J] from the sigma of the lane scratch ``svd``."""
+    for t in model.tet_indices:
+        sigma = ti.Vector([svd[sv.ROW_SIGMA + i, t] for i in ti.static(range(3))])
+        out[t] = _tet_energy(model, control, t, sigma)
+
+
+def tet_energies(model, control, x, out) -> None:
+    """Elastic energy of every tet [J] at positions ``x`` into ``out`` (tet_count,), with the SVD that
+    :func:`elastic_tet_forces` uses."""
+    if backend.config().svd != "lanes":
+        tet_energies_scalar(model, control, x, out)
+        return
+    svd = _lane_scratch(model)
+    deformation_gradients(model, control, x, svd)
+    sv.signed_svd_scratch(svd)
+    tet_energies_from_svd(model, control, svd, out)
 
 
 @ti.kernel

@@ -5,7 +5,8 @@ Only sigma3 may be negative, and its sign is the sign of det F: an inverted elem
 least deformation by negating the smallest stretch. Constitutive models then only supply principal stresses
 P_hat(sigma), and ``P = U diag(P_hat) V^T`` is the first Piola-Kirchhoff stress (see :mod:`fem.materials`).
 
-This is the float64 numpy oracle; the Taichi kernels use ``ti.svd``, which follows the same convention.
+This is the float64 numpy oracle; the Taichi kernels use the SIMD-lane SVD of :mod:`fem.svd_kernels` on the CPU
+and ``ti.svd`` on CUDA, both following the same convention.
 """
 
 from __future__ import annotations
