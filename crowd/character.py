@@ -29,6 +29,14 @@ log = logging.getLogger("crowd.character")
 TET_MESH_SUFFIXES = (".msh", ".vtu", ".mesh")
 SURFACE_SUFFIXES = (".obj", ".ply", ".off", ".stl")
 
+#: Largest rest extent [m] of a plausible character: smaller or larger ones are warned about, because they
+#: usually mean a file in centimetres or millimetres (a 1.7 m figure is 170 or 1700 units) or in kilometres.
+PLAUSIBLE_SIZE = (0.05, 20.0)
+
+#: A surface enclosing less than this fraction of its bounding cube (signed volume / size^3) is flat: it has
+#: no inside to fill with tets.
+FLAT_VOLUME_FRACTION = 1e-6
+
 
 @dataclass(frozen=True, eq=False)
 class Character:
@@ -92,11 +100,58 @@ class Character:
         return np.einsum("sc,scd->sd", self.surface_weights, x[self.mesh.tets[self.surface_tets]])
 
 
+def _edge_counts(faces: np.ndarray) -> np.ndarray:
+    """How many faces share each undirected edge, shape (edge_count,)."""
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return np.unique(edges, axis=0, return_counts=True)[1]
+
+
 def _boundary_edge_problems(faces: np.ndarray) -> int:
     """Number of undirected edges not shared by exactly two faces (0 for a closed manifold surface)."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    return int((counts != 2).sum())
+    return int((_edge_counts(faces) != 2).sum())
+
+
+def check_size(size: float, source: str) -> None:
+    """Warn when a character's largest rest extent [m] is outside :data:`PLAUSIBLE_SIZE` (a unit mistake)."""
+    low, high = PLAUSIBLE_SIZE
+    if not low <= size <= high:
+        hint = "centimetres or millimetres" if size > high else "kilometres, or a scale far too small"
+        log.warning("%s: the character is %.4g m across (its largest rest bounding-box side); expected %g..%g m. "
+                    "Is the file in %s? Lengths are metres: rescale the file (or set the character's scale)",
+                    source, size, low, high, hint)
+
+
+def check_surface(vertices: np.ndarray, faces: np.ndarray, source: str) -> np.ndarray:
+    """Validate a character's render surface for embedding; returns its faces, flipped if inside out.
+
+    Raises ValueError naming ``source`` for a surface that encloses no volume (flat, a line, all points in
+    one plane). Warns, naming ``source``, about degenerate (zero-area) triangles, open or non-manifold edges
+    (the embedded mesher fills what the generalised winding number calls inside, so such surfaces work, but
+    the result is worth a look) and an inside-out surface, whose faces are flipped (as the cycle readers do).
+    """
+    from cycles.surface import face_areas, flipped_faces, is_inside_out, signed_volume
+
+    size = float(np.ptp(vertices, axis=0).max())
+    volume = signed_volume(vertices, faces) if size > 0.0 else 0.0
+    if not abs(volume) > FLAT_VOLUME_FRACTION * size ** 3:
+        raise ValueError(f"{source}: the surface encloses no volume ({volume:.3g} m^3 within a {size:.3g} m "
+                         f"bounding box: flat, a line or all points in one plane); expected a closed surface "
+                         f"around the character's body")
+    degenerate = int((face_areas(vertices, faces) <= 1e-12 * size * size).sum())
+    if degenerate:
+        log.warning("%s: %d of %d triangles are degenerate (zero area or a repeated vertex)", source, degenerate,
+                    len(faces))
+    counts = _edge_counts(faces)
+    open_edges, crowded = int((counts == 1).sum()), int((counts > 2).sum())
+    if open_edges or crowded:
+        log.warning("%s: the surface is not a closed manifold (%d open edges, %d edges shared by 3 or more "
+                    "triangles); it is tet-meshed by its winding number, check the meshing report", source,
+                    open_edges, crowded)
+    if is_inside_out(vertices, faces):
+        log.warning("%s: the surface is inside out (signed volume %.6g m^3); flipped the orientation of all %d "
+                    "faces", source, volume, len(faces))
+        return flipped_faces(faces)
+    return faces
 
 
 def conforming_character(mesh: TetMesh, *, point_data=None, name: str | None = None,
@@ -107,6 +162,8 @@ def conforming_character(mesh: TetMesh, *, point_data=None, name: str | None = N
     manifold surface (conforming targets need a closed surface that holds the interior).
     """
     where = source or mesh.name
+    low, high = mesh.bounds
+    check_size(float((high - low).max()), where)
     faces = np.asarray(mesh.boundary_faces, dtype=np.int64)
     surface_vertices = np.asarray(mesh.boundary_vertices, dtype=np.int64)
     if len(surface_vertices) == mesh.vertex_count:
@@ -128,17 +185,26 @@ def conforming_character(mesh: TetMesh, *, point_data=None, name: str | None = N
 
 def embedded_character(vertices, faces, *, edge_length: float | None = None, name: str = "character",
                        cache_dir=None, source: str = "") -> Character:
-    """Tet-mesh a render surface (isosurface stuffing) and embed it; cached in ``cache_dir`` when given."""
+    """Tet-mesh a render surface (isosurface stuffing) and embed it; cached in ``cache_dir`` when given.
+
+    The surface is checked first (:func:`check_surface`: an inside-out one is flipped, a flat one refused)
+    and its size (:func:`check_size`); meshing errors name ``source``."""
     from fem.meshing import mesh_surface
 
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    if cache_dir is not None:
-        from .mesh_cache import cached_mesh_surface
+    where = source or name
+    faces = check_surface(vertices, faces, where)
+    check_size(float(np.ptp(vertices, axis=0).max()), where)
+    try:
+        if cache_dir is not None:
+            from .mesh_cache import cached_mesh_surface
 
-        meshing = cached_mesh_surface(vertices, faces, edge_length=edge_length, name=name, cache_dir=cache_dir)
-    else:
-        meshing = mesh_surface(vertices, faces, edge_length=edge_length, name=name)
+            meshing = cached_mesh_surface(vertices, faces, edge_length=edge_length, name=name, cache_dir=cache_dir)
+        else:
+            meshing = mesh_surface(vertices, faces, edge_length=edge_length, name=name)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     log.info("%s: %s", source or name, meshing.report.format())
     return Character(name=name, mesh=meshing.mesh, surface_faces=faces, rest_surface=vertices,
                      surface_tets=np.asarray(meshing.surface_tets, dtype=np.int64),
@@ -146,13 +212,17 @@ def embedded_character(vertices, faces, *, edge_length: float | None = None, nam
 
 
 def read_surface_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices [m] (V, 3) float64, triangles (F, 3) int64) of a surface file, exactly as stored."""
+    """(vertices [m] (V, 3) float64, triangles (F, 3) int64) of a surface file, exactly as stored.
+
+    Raises ValueError naming the file when it cannot be read (truncated, corrupt, out-of-range indices),
+    holds fewer than 4 vertices or faces, or a non-finite coordinate."""
     import trimesh
 
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as exc:  # noqa: BLE001 - trimesh raises many types for bad files; name the file instead
-        raise ValueError(f"{path}: not a readable surface mesh ({type(exc).__name__}: {exc})") from None
+        raise ValueError(f"{path}: not a readable surface mesh ({type(exc).__name__}: {exc}); expected a complete "
+                         f"triangle surface file ({', '.join(SURFACE_SUFFIXES)}; truncated or corrupt?)") from None
     vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
     if len(vertices) < 4 or len(faces) < 4:

@@ -135,3 +135,15 @@ class Table:
         if unknown:
             known = ", ".join(sorted(self._seen))
             raise self.error(unknown[0], f"unknown key (expected one of: {known})")
+
+
+def check_folder_path(path, where: str) -> None:
+    """Raise ConfigError (``where``: the file and key, or the option) when ``path`` or the nearest of its
+    existing parents is not a folder, so a folder cannot be made there."""
+    path = Path(path)
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            if not candidate.is_dir():
+                raise ConfigError(f"{where}: {path} cannot be a folder: {candidate} is a file; expected a folder "
+                                  f"path")
+            return

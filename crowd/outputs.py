@@ -16,6 +16,11 @@ class OutputExistsError(FileExistsError):
     """The output folder already holds files and overwriting was not asked for."""
 
 
+class DiskFullError(OSError):
+    """No space was left while writing outputs (a user error: the message names the folder, what was being
+    written and what the cache still holds)."""
+
+
 class MissingExtraError(ImportError):
     """An optional package is not installed; the message names the extra to install (a user error)."""
 
@@ -31,7 +36,14 @@ def prepare_output_folder(folder: str | os.PathLike, *, overwrite: bool) -> Path
                                     f"them or choose another --output")
         for old in folder.glob("surface_*.obj"):
             old.unlink()
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (NotADirectoryError, FileExistsError) as exc:
+        raise OutputExistsError(f"{folder}: cannot create the output folder: part of its path is a file "
+                                f"({exc.strerror}); choose another --output") from None
+    except PermissionError as exc:
+        raise PermissionError(f"{folder}: cannot create the output folder ({exc.strerror}); choose a writable "
+                              f"--output") from None
     if not os.access(folder, os.W_OK):
         raise PermissionError(f"{folder}: output folder is not writable")
     return folder
@@ -54,8 +66,11 @@ def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
     lines.extend(f"v {x:.7g} {y:.7g} {z:.7g}\n" for x, y, z in vertices)
     lines.extend(f"f {a} {b} {c}\n" for a, b, c in faces + 1)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(lines))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text("".join(lines))
+        os.replace(tmp, path)
+    finally:  # a full disk leaves neither a half-written frame nor its temporary
+        tmp.unlink(missing_ok=True)
 
 
 def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

@@ -13,12 +13,21 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import ConfigError, Table
+from .config import ConfigError, Table, check_folder_path
 
 MODES = ("crowd", "secondary")
 ORIENTATIONS = ("full", "yaw")
 LAYOUT_KINDS = ("grid", "scatter", "ring", "polyline")
 COLLIDER_KINDS = ("plane", "box", "sphere", "capsule", "mesh")
+#: Plausibility bounds (documented in docs/scenes.md and docs/reliability.md): values beyond them are typos or
+#: unit mistakes that would make a shot hang (a stiffness or a density that needs billions of substeps) or
+#: blow up, so they are refused with the field named.
+MAX_SPEED = 100.0  # [m/s] initial velocity of a character
+MAX_GRAVITY = 1000.0  # [m/s^2], about 100 g
+MAX_YOUNGS_MODULUS = 1e10  # [Pa] (wood; flesh is 1e4..1e6)
+DENSITY_RANGE = (1.0, 1e5)  # [kg/m^3] (foam .. twice osmium)
+MAX_LAYOUT_COUNT = 10000  # characters per layout
+
 PAINTABLE = ("youngs_modulus", "poisson_ratio", "density", "hardening_strain", "hardening_factor", "damping",
              "rest_weight", "target_stiffness", "target_damping")
 
@@ -165,9 +174,10 @@ def _settings(table: Table | None, base: CharacterSettings) -> CharacterSettings
         edge_length=base.edge_length if edge is None else edge,
         mode=t.string("mode", base.mode, choices=MODES),
         orientation=t.string("orientation", base.orientation, choices=ORIENTATIONS),
-        youngs_modulus=t.number("youngs_modulus", base.youngs_modulus, exclusive_minimum=0.0),
+        youngs_modulus=t.number("youngs_modulus", base.youngs_modulus, exclusive_minimum=0.0,
+                                maximum=MAX_YOUNGS_MODULUS),
         poisson_ratio=t.number("poisson_ratio", base.poisson_ratio, exclusive_minimum=-1.0, exclusive_maximum=0.5),
-        density=t.number("density", base.density, exclusive_minimum=0.0),
+        density=t.number("density", base.density, minimum=DENSITY_RANGE[0], maximum=DENSITY_RANGE[1]),
         hardening_strain=t.number("hardening_strain", base.hardening_strain, exclusive_minimum=0.0),
         hardening_factor=t.number("hardening_factor", base.hardening_factor, minimum=1.0),
         damping=t.number("damping", base.damping, minimum=0.0),
@@ -199,6 +209,9 @@ def _character(t: Table, defaults: CharacterSettings, index: int) -> CharacterCo
         speed=t.number("speed", 1.0, exclusive_minimum=0.0), mirror=t.boolean("mirror", False),
         scale=t.number("scale", 1.0, exclusive_minimum=0.0), position=position,
         heading=t.number("heading", 0.0), velocity=t.vector("velocity", (0.0, 0.0, 0.0)))
+    speed = math.hypot(*config.velocity)
+    if speed > MAX_SPEED:
+        raise t.error("velocity", f"expected a speed <= {MAX_SPEED:g} m/s, got {speed:.4g} m/s (lengths are metres)")
     t.finish()
     return config
 
@@ -215,7 +228,8 @@ def _range(t: Table, key: str, default: tuple, minimum=None) -> tuple:
 def _layout(t: Table, defaults: CharacterSettings, index: int) -> LayoutConfig:
     kind = t.string("kind", required=True, choices=LAYOUT_KINDS)
     config = LayoutConfig(
-        kind=kind, count=t.number("count", required=True, integer=True, minimum=1), settings=_settings(t, defaults),
+        kind=kind, count=t.number("count", required=True, integer=True, minimum=1,
+                                  maximum=MAX_LAYOUT_COUNT), settings=_settings(t, defaults),
         seed=t.number("seed", 0, integer=True), name=t.string("name", f"layout{index}"),
         center=t.vector("center", (0.0, 0.0, 0.0)), spacing=t.number("spacing", 1.0, exclusive_minimum=0.0),
         columns=t.number("columns", None, integer=True, minimum=1),
@@ -300,6 +314,9 @@ def parse_scene(data: dict, *, path="scene") -> Scene:
         gravity=solver_t.vector("gravity", (0.0, -9.81, 0.0)), contact=solver_t.boolean("contact", True),
         contact_friction=solver_t.number("contact_friction", 0.4, minimum=0.0),
         cache=solver_t.string("cache", ".crowd-cache"))
+    if math.hypot(*solver.gravity) > MAX_GRAVITY:
+        raise solver_t.error("gravity", f"expected a magnitude <= {MAX_GRAVITY:g} m/s^2, got "
+                                        f"{math.hypot(*solver.gravity):.4g} (Earth's is 9.81)")
     solver_t.finish()
     defaults_t = root.table("defaults")
     defaults = _settings(defaults_t, CharacterSettings())
@@ -335,7 +352,14 @@ def read_scene(path) -> Scene:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return parse_scene(data, path=path)
+    scene = parse_scene(data, path=path)
+    check_folder_path(path.parent / scene.solver.cache, f"{path}: solver.cache")
+    for i, collider in enumerate(scene.colliders):
+        file = collider.parameter("file")
+        if file is not None and not (path.parent / file).is_file():
+            raise ConfigError(f"{path}: collider[{i}].file: {file!r} not found (looked for {path.parent / file}; "
+                              f"relative paths are relative to the scene file)")
+    return scene
 
 
 def scene_to_json(scene: Scene) -> dict:

@@ -39,7 +39,13 @@ class StreamingCache:
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        self.close(complete=exc_type is None)
+        if exc_type is None:
+            self.close(complete=True)
+            return False
+        try:  # the error in flight (a full disk, Ctrl-C) is the one to report, not a failing close
+            self.close(complete=False)
+        except Exception:  # noqa: BLE001 - frames flushed before the error stay readable (frames_done)
+            pass
         return False
 
 

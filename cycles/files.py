@@ -12,6 +12,10 @@ from .cycle import Cycle
 USD_EXTRA_MESSAGE = "USD support needs the 'usd' extra: pip install 'crowdsim[usd]'"
 
 
+class MissingExtraError(ImportError):
+    """An optional package a file format needs is not installed; the message names the extra to install."""
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path):
     """Yield a temporary path in path's folder; on success it replaces path, on failure it is removed.

@@ -19,7 +19,7 @@ import numpy as np
 
 from .convert import check_conversion, convert_cycle, orient_outward
 from .cycle import Cycle
-from .files import atomic_path, cycle_from_file, require_file
+from .files import USD_EXTRA_MESSAGE, MissingExtraError, atomic_path, cycle_from_file, require_file
 from .sequence import read_cycle_sequence, write_cycle_sequence
 from .usd import read_cycle_usd, write_cycle_usd
 
@@ -75,8 +75,11 @@ def read_cycle(path, *, up_axis: str | None = None, scale: float | None = None, 
     if up_axis is not None or scale is not None:
         check_conversion(up_axis="y" if up_axis is None else up_axis, scale=1.0 if scale is None else scale)
     if kind == "usd":
-        cycle, file_up_axis, file_scale = read_cycle_usd(path, fps=fps, name=name, loop=loop,
-                                                         prim_path=prim_path)
+        try:
+            cycle, file_up_axis, file_scale = read_cycle_usd(path, fps=fps, name=name, loop=loop,
+                                                             prim_path=prim_path)
+        except ImportError as exc:
+            raise MissingExtraError(f"{path}: {USD_EXTRA_MESSAGE}") from exc
     else:
         reader = {"hdf5": read_cycle_hdf5, "npz": read_cycle_npz, "sequence": read_cycle_sequence}[kind]
         cycle = reader(path, fps=fps, name=name, loop=loop)
@@ -96,7 +99,12 @@ def write_cycle(path, cycle: Cycle) -> None:
     kind = cycle_format(path)
     writer = {"hdf5": write_cycle_hdf5, "npz": write_cycle_npz, "sequence": write_cycle_sequence,
               "usd": write_cycle_usd}[kind]
-    writer(path, cycle)
+    try:
+        writer(path, cycle)
+    except ImportError as exc:
+        if kind != "usd":
+            raise
+        raise MissingExtraError(f"{path}: {USD_EXTRA_MESSAGE}") from exc
 
 
 def _cycle_arrays(cycle: Cycle) -> dict[str, np.ndarray]:
@@ -109,8 +117,13 @@ def _cycle_arrays(cycle: Cycle) -> dict[str, np.ndarray]:
 def _check_version(path: Path, version) -> None:
     if version is None:
         raise ValueError(f"{path}: missing format_version, expected {FORMAT_VERSION} (not a {FORMAT_NAME} file?)")
-    if int(version) != FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version is {int(version)}, this reader supports {FORMAT_VERSION}")
+    try:
+        number = int(np.asarray(version).item())
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{path}: format_version must be a single integer ({FORMAT_VERSION}), got "
+                         f"{version!r}") from None
+    if number != FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version is {number}, this reader supports {FORMAT_VERSION}")
 
 
 def write_cycle_hdf5(path, cycle: Cycle) -> None:
@@ -180,7 +193,7 @@ def open_npz(path: Path):
     truncated or a single .npy array."""
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # EOFError: an empty file
         raise ValueError(f"{path}: not a readable npz file ({exc})") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise ValueError(f"{path}: not an npz archive (a single .npy array)")
