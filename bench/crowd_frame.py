@@ -7,7 +7,11 @@ cycle sampling and the rigid layer, the rest state, the FEM step (elasticity, da
 contact between characters, the target springs and uploads, and the output (surfaces and deviations).
 Prints one table; the cost per character-tet and substep should stay flat as the crowd grows.
 
-    python bench/crowd_frame.py [--sizes 1 10 100] [--frames 2] [--precision f32]
+Cost growth (issue 10): ``--sizes`` grows the characters per shot; ``--edge-lengths`` grows the tets per
+character (the tet edge of every asset's meshing [m]: 0.09 gives about 2,000 tets per character, 0.042 about
+ten times as many), each row a separate process; both report the cost per character-tet and substep.
+
+    python bench/crowd_frame.py [--sizes 1 10 100] [--edge-lengths 0.09 0.042] [--frames 2] [--precision f32]
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _scene(count: int, cache: str, precision: str):
+def _scene(count: int, cache: str, precision: str, edge_length: float = 0.09):
     from crowd.scene import parse_scene
 
     side = 1.1 * math.ceil(math.sqrt(2 * count))
@@ -31,7 +35,8 @@ def _scene(count: int, cache: str, precision: str):
               "region": [-side / 2, -side / 2, side / 2, side / 2],
               "assets": ["builtin:round", "builtin:tall", "builtin:stout"], "offset_range": [0.0, 2.0]}
     return parse_scene({"shot": {"name": f"bench{count}", "frame_end": 100}, "solver": {"precision": precision,
-                        "cache": cache}, "layout": [layout], "collider": [{"kind": "plane"}]}, path="bench.toml")
+                        "cache": cache}, "defaults": {"edge_length": edge_length}, "layout": [layout],
+                        "collider": [{"kind": "plane"}]}, path="bench.toml")
 
 
 def _timed(owner, name: str, totals: dict, key: str) -> None:
@@ -47,14 +52,14 @@ def _timed(owner, name: str, totals: dict, key: str) -> None:
     setattr(owner, name, wrapper)
 
 
-def measure(count: int, frames: int, precision: str, cache: str) -> dict:
+def measure(count: int, frames: int, precision: str, cache: str, edge_length: float = 0.09) -> dict:
     from fem import backend
 
     backend.init(arch="cpu", precision=precision)
     from crowd.shot import Shot
 
     started = time.perf_counter()
-    shot = Shot(_scene(count, cache, precision))
+    shot = Shot(_scene(count, cache, precision, edge_length))
     build = time.perf_counter() - started
     shot.run(frame_end=2)  # compile and warm up
     totals: dict = {}
@@ -68,7 +73,7 @@ def measure(count: int, frames: int, precision: str, cache: str) -> dict:
     started = time.perf_counter()
     summary = shot.run(frame_end=1 + frames)
     total = time.perf_counter() - started
-    return {"count": count, "tets": shot.model.tet_count, "build": build, "frames": frames,
+    return {"count": count, "edge": edge_length, "tets": shot.model.tet_count, "build": build, "frames": frames,
             "substeps": summary["substeps"], "total": total, **totals}
 
 
@@ -77,29 +82,32 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 100])
     parser.add_argument("--frames", type=int, default=2)
     parser.add_argument("--precision", choices=["f32", "f64"], default="f32")
+    parser.add_argument("--edge-lengths", type=float, nargs="+", default=[0.09],
+                        help="tet edge lengths [m] to run every size at (tets per character grow as edge^-3)")
+    parser.add_argument("--edge", type=float, default=0.09, help=argparse.SUPPRESS)
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # a subprocess per size
     parser.add_argument("--cache", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one is not None:
-        print(repr(measure(args.one, args.frames, args.precision, args.cache)))
+        print(repr(measure(args.one, args.frames, args.precision, args.cache, args.edge)))
         return
     stages = ["rigid layer", "rest state", "FEM step", "contact", "springs", "output"]
-    header = (f"| characters | tets | build s | substeps/frame | s/frame | " + " | ".join(stages)
+    header = (f"| characters | edge m | tets/character | tets | build s | substeps/frame | s/frame | " + " | ".join(stages)
               + " | µs per tet-substep |")
     print(f"crowd frame by stage, {args.precision}, {args.frames} timed frames after one warm-up frame; "
           f"stage columns are % of the frame")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     with tempfile.TemporaryDirectory() as cache:
-        for count in args.sizes:
+        for edge, count in ((e, c) for e in args.edge_lengths for c in args.sizes):
             out = subprocess.run([sys.executable, __file__, "--one", str(count), "--frames", str(args.frames),
-                                  "--precision", args.precision, "--cache", cache], cwd=ROOT,
+                                  "--precision", args.precision, "--cache", cache, "--edge", str(edge)], cwd=ROOT,
                                  capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
             r = eval(out)  # noqa: S307 - our own subprocess prints a dict literal
             per_frame = r["total"] / r["frames"]
             substeps = r["substeps"] / r["frames"]
             shares = " | ".join(f"{100 * r.get(s, 0.0) / r['total']:.0f}" for s in stages)
-            print(f"| {r['count']} | {r['tets']:,} | {r['build']:.1f} | {substeps:.0f} | {per_frame:.2f} | {shares} | "
+            print(f"| {r['count']} | {r['edge']:g} | {r['tets'] // r['count']:,} | {r['tets']:,} | {r['build']:.1f} | {substeps:.0f} | {per_frame:.2f} | {shares} | "
                   f"{1e6 * r['total'] / (r['substeps'] * r['tets']):.2f} |")
 
 

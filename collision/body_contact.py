@@ -99,15 +99,18 @@ class BodyContact:
         self.contact_count = 0
         self.max_depth = 0.0
 
-    def resolve(self, state, dt: float) -> int:
-        """Find the contacts at ``state.x`` and apply their impulses to ``state.v``; returns the count."""
+    def resolve(self, state, dt: float, *, pairs=None) -> int:
+        """Find the contacts at ``state.x`` and apply their impulses to ``state.v``; returns the count.
+
+        pairs: candidate body pairs (P, 2) found elsewhere (the shot's ranks gather every body's box and find
+        them once); None: this contact's own broadphase finds them at ``state.x``."""
         import taichi as ti
 
         from . import body_contact_kernels as kk
 
         if not (dt > 0.0 and np.isfinite(dt)):
             raise ValueError(f"BodyContact.resolve: dt must be finite and > 0, got {dt}")
-        pairs = self.broadphase.update(state)
+        pairs = self.broadphase.update(state) if pairs is None else np.asarray(pairs, np.int64).reshape(-1, 2)
         self.contact_count, self.max_depth = 0, 0.0
         if len(pairs) == 0:
             return 0

@@ -11,9 +11,16 @@ import logging
 import os
 import sys
 
-from .outputs import MissingExtraError, OutputExistsError
+from cycles.files import MissingExtraError as CycleMissingExtraError
 
-USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError, FileExistsError, MissingExtraError)
+from .outputs import DiskFullError, MissingExtraError, OutputExistsError
+from .run_checks import SimulationBlowUp
+
+USER_ERRORS = (ValueError, OutputExistsError, PermissionError, FileNotFoundError, FileExistsError, MissingExtraError,
+               DiskFullError, CycleMissingExtraError)
+#: Exit statuses (docs/reliability.md): 0 done, 1 failed (a bug: the message asks for --debug), 2 a user error
+#: (bad input, existing outputs, a missing extra, a full disk), 3 the simulation blew up, 130 interrupted.
+EXIT_INTERRUPTED = 130
 
 #: Commands defined in their own modules. Each module has ``add_parsers(sub)`` (adds its subcommands to the
 #: argparse subparsers) and ``COMMANDS`` ({command name: handler(args) -> exit status}); both must import
@@ -61,7 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--cache-dir", default=None, help="asset cache (default: the scene's solver.cache)")
     run.add_argument("--arch", choices=["cpu", "cuda"], default=None, help="override solver.arch")
     run.add_argument("--precision", choices=["f32", "f64"], default=None, help="override solver.precision")
-    run.add_argument("--threads", type=int, default=None, help="CPU threads (default: solver.threads or all)")
+    run.add_argument("--threads", type=int, default=None,
+                     help="CPU threads (default: solver.threads, or all cores shared out between the ranks)")
+    run.add_argument("--ranks", type=int, default=None,
+                     help="run on N MPI ranks (mpiexec -n N; docs/cluster.md); under your own mpiexec or srun "
+                          "leave it out")
     validate = sub.add_parser("validate", help="check a scene file without simulating")
     validate.add_argument("scene", help="scene file (TOML)")
     check = sub.add_parser("check", help="report where the animation alone penetrates colliders or other "
@@ -180,17 +191,96 @@ def _run_shot(args) -> int:
     from .shot import run_shot
 
     scene = read_scene(args.scene)
+    if args.cache_dir:
+        from .config import check_folder_path
+
+        check_folder_path(args.cache_dir, "--cache-dir")
     first = scene.shot.frame_start if args.frame_start is None else args.frame_start
     last = scene.shot.frame_end if args.frame_end is None else args.frame_end
     if not scene.shot.frame_start <= first < last <= scene.shot.frame_end:
         raise ValueError(f"--frame-start/--frame-end: expected {scene.shot.frame_start} <= start < end <= "
                          f"{scene.shot.frame_end} (the scene's inclusive range), got {first} and {last}")
+    if args.ranks is not None:
+        return _launch_ranks(args)
     backend.init(arch=args.arch or scene.solver.arch, precision=args.precision or scene.solver.precision,
-                 threads=args.threads or scene.solver.threads)
-    summary = run_shot(scene, args.output, overwrite=args.overwrite, resume=args.resume, from_frame=args.from_frame,
-                       cache_dir=args.cache_dir, frame_start=first, frame_end=last, obj=args.obj or None)
-    print(format_shot_summary(summary, args.output or scene.output.folder))
+                 threads=args.threads or scene.solver.threads or _threads_per_rank())
+    try:
+        summary = run_shot(scene, args.output, overwrite=args.overwrite, resume=args.resume,
+                           from_frame=args.from_frame, cache_dir=args.cache_dir, frame_start=first, frame_end=last,
+                           obj=args.obj or None)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(_interrupted_message(args, scene, first), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if summary is not None:  # None on MPI ranks other than 0, which print nothing
+        print(format_shot_summary(summary, args.output or scene.output.folder))
     return 0
+
+
+def _threads_per_rank() -> int | None:
+    """Under mpiexec with several ranks on this node and no thread count given: the cores shared out between
+    the node's ranks (one thread each at least), so ranks do not oversubscribe the cores. None otherwise."""
+    from .distributed import launched_size
+
+    local = os.environ.get("MPI_LOCALNRANKS") or os.environ.get("OMPI_COMM_WORLD_LOCAL_SIZE")
+    if launched_size() <= 1:
+        return None
+    per_node = int(local) if local and local.isdigit() else launched_size()
+    return max(1, (os.cpu_count() or 1) // per_node)
+
+
+def _launch_ranks(args) -> int:
+    """``crowd run --ranks N``: the same command under ``mpiexec -n N`` (the mpiexec next to this Python, from
+    the mpich wheel of the mpi extra, else the first on PATH)."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    if args.ranks < 1:
+        raise ValueError(f"--ranks: expected a rank count >= 1, got {args.ranks}")
+    local = Path(sys.executable).with_name("mpiexec")
+    mpiexec = str(local) if local.exists() else shutil.which("mpiexec")
+    if mpiexec is None:
+        raise MissingExtraError("--ranks needs mpiexec and mpi4py: pip install 'crowdsim[mpi]' (mpi4py with the "
+                                "mpich wheel), or run under your cluster's mpiexec / srun")
+    argv = list(args.argv)
+    if "--ranks" in argv:
+        k = argv.index("--ranks")
+        del argv[k:k + 2]
+    else:
+        argv = [a for a in argv if not a.startswith("--ranks=")]
+    return subprocess.call([mpiexec, "-n", str(args.ranks), sys.executable, "-m", "crowd", *argv])
+
+
+def _interrupted_message(args, scene, first: int) -> str:
+    """After Ctrl-C in ``crowd run`` (the cache is closed by then): what was written and how to resume."""
+    import shlex
+    from pathlib import Path
+
+    from .run_checks import cache_holds
+    from .shot_cache import read_checkpoint, read_shot_cache
+
+    folder = args.output or scene.output.folder
+    cache = Path(folder) / "shot.h5"
+    if not cache.is_file():
+        return "crowd run: interrupted before the first frame was written; nothing to resume (run it again)"
+    try:
+        if read_shot_cache(cache)["complete"]:  # interrupted while building, before the new run wrote anything
+            return f"crowd run: interrupted before the first frame was written; {cache} is an earlier, complete run"
+        checkpoint = read_checkpoint(cache)
+    except (OSError, ValueError, KeyError):
+        checkpoint = None
+    since = "from the start (no checkpoint yet)" if checkpoint is None else \
+        f"from the checkpoint after frame {first + int(checkpoint['index'])}"
+    options = [f"--{name.replace('_', '-')} {value}" for name, value in
+               (("frame_start", args.frame_start), ("frame_end", args.frame_end), ("arch", args.arch),
+                ("precision", args.precision), ("threads", args.threads), ("cache_dir", args.cache_dir))
+               if value is not None]
+    command = " ".join(["crowd run", shlex.quote(str(args.scene)), "--resume", "-o", shlex.quote(str(folder))]
+                       + options + (["--obj"] if args.obj else []))
+    return (f"crowd run: interrupted; {cache_holds(cache, first)}; continue with: {command} (it resumes "
+            f"{since})")
 
 
 def _energy_line(s: dict) -> str:
@@ -227,10 +317,33 @@ def _validate(args) -> int:
 
     scene = read_scene(args.scene)
     count = len(check_scene(scene))
+    _validate_first_frame(scene)
     print(f"{args.scene}: valid: {count} characters ({len(scene.characters)} placed, {len(scene.layouts)} "
           f"layouts), {len(scene.colliders)} colliders, frames {scene.shot.frame_start}..{scene.shot.frame_end} at "
           f"{scene.shot.fps:g} fps")
     return 0
+
+
+def _validate_first_frame(scene) -> None:
+    """Read what the characters use (their cycles, the mesh colliders) and place them at the first frame:
+    bad cycle files and overlapping initial placements are errors here, before anything is meshed."""
+    from pathlib import Path
+
+    from .check import kinematic_check
+    from .config import ConfigError
+    from .run_checks import OVERLAP_TOLERANCE, overlap_error
+
+    first = scene.shot.frame_start
+    try:
+        names, found, _ = kinematic_check(scene, cache_dir=Path(scene.path).parent / scene.solver.cache,
+                                          frame_start=first, frame_end=first, tolerance=OVERLAP_TOLERANCE)
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{scene.path}: {exc}") from None
+    overlap = overlap_error(scene.path, names, found)
+    if overlap:
+        raise ConfigError(overlap)
 
 
 def _check(args) -> int:
@@ -293,6 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -306,6 +420,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"crowd {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except SimulationBlowUp as exc:
+        if args.debug:
+            raise
+        print(f"crowd {args.command}: simulation blew up: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"crowd {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - anything else is a bug or a simulation failure; say so plainly
         if args.debug:
             raise

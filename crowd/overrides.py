@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import math
 from dataclasses import dataclass
 
 from .config import ConfigError, Table
@@ -39,7 +40,7 @@ class OverrideConfig:
 
 def parse_override(t: Table, index: int) -> OverrideConfig:
     """Validate one ``[[override]]`` table (the settings keys with the same rules as ``[defaults]``)."""
-    from .scene import CharacterSettings, _settings
+    from .scene import MAX_SPEED, CharacterSettings, _settings
 
     patterns = t.strings("characters", None)
     if not patterns:
@@ -59,6 +60,9 @@ def parse_override(t: Table, index: int) -> OverrideConfig:
     for key in ("position", "velocity"):
         if t.has(key):
             character.append((key, t.vector(key)))
+    speed = math.hypot(*dict(character).get("velocity", (0.0, 0.0, 0.0)))
+    if speed > MAX_SPEED:
+        raise t.error("velocity", f"expected a speed <= {MAX_SPEED:g} m/s, got {speed:.4g} m/s (lengths are metres)")
     if t.has("heading"):
         character.append(("heading", t.number("heading")))
     t.finish()

@@ -15,6 +15,7 @@ Per substep (ARCHITECTURE.md "One step, in order"), for all characters together:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -28,7 +29,10 @@ from cycles.sampling import sample_frame_velocities, sample_frames
 
 from .assets import MIRROR, Asset, AssetCycle, load_asset, transformed_character
 from .character import Character
+from .config import ConfigError
 from .rigid import place_animation, rigid_state
+from .run_checks import (MAX_SUBSTEPS_PER_FRAME, check_frame_state, placement_overlap, run_failures, substep_blowup,
+                         substep_culprit)
 from .scene import CharacterConfig, Scene, scene_to_json
 
 log = logging.getLogger("crowd.shot")
@@ -53,8 +57,12 @@ class Instance:
     rotation: np.ndarray  # layout heading (3, 3)
     vertex_slice: slice
     tet_slice: slice
+    #: The character's index in the shot (its global body index; ``body`` is its index in this rank's arena).
+    index: int = 0
     #: Rotation (3, 3) of the last placement of the cycle pose (the layout heading until the first substep).
     placement_rotation: np.ndarray | None = None
+    #: Painted parameters (:func:`character_paint`).
+    paint: dict = dataclasses.field(default_factory=dict)
 
     def local_time(self, t: float) -> float:
         return self.config.offset + self.config.speed * t
@@ -95,6 +103,27 @@ class Instance:
         return values
 
 
+def _arena(instances) -> "Model":
+    """The arena (a finalized :class:`fem.model.Model`) of ``instances`` in their order, each at its layout
+    placement of frame 0, with its material and painted tet parameters."""
+    from fem.materials import HardeningCorotated
+    from fem.model import ModelBuilder
+
+    builder = ModelBuilder()
+    for instance in instances:
+        s = instance.config.settings
+        material = HardeningCorotated(youngs_modulus=s.youngs_modulus, poisson_ratio=s.poisson_ratio,
+                                      density=s.density, hardening_strain=s.hardening_strain,
+                                      hardening_factor=s.hardening_factor)
+        q, _ = instance.pose(0.0)
+        x0, _ = instance.placed_by_layout(q, np.zeros_like(q))
+        builder.add_body(instance.character.mesh, material, name=instance.config.name, damping=s.damping,
+                         positions=x0, tet_parameters={k: v for k, v in instance.paint.items()
+                                                       if k not in ("rest_weight", "target_stiffness",
+                                                                    "target_damping")})
+    return builder.finalize()
+
+
 def scene_cache_dir(scene: Scene, cache_dir=None) -> Path:
     """Where a scene's meshes, libraries and extended cycles are cached: ``cache_dir`` when given, else the
     scene's ``[solver] cache`` relative to the scene file's folder."""
@@ -125,47 +154,49 @@ def character_paint(character: Character, settings) -> dict:
 class Shot:
     """A built shot (arena, solver, colliders, contact), ready to :meth:`run`. Taichi must be initialised."""
 
-    def __init__(self, scene: Scene, *, cache_dir=None):
-        from fem.materials import HardeningCorotated
-        from fem.model import ModelBuilder
+    def __init__(self, scene: Scene, *, cache_dir=None, ranks=None):
+        """ranks: the MPI ranks of the shot (:func:`crowd.distributed.world`); None: one process. On several
+        ranks each builds the arena of the characters :func:`crowd.partition.partition` gives it."""
         from fem.solver import Solver
 
+        from .distributed import LocalRanks
         from .resolve import build_colliders, resolve_characters
 
         started = time.perf_counter()
         self.scene = scene
+        self.ranks = ranks if ranks is not None else LocalRanks()
         self.cache_dir = scene_cache_dir(scene, cache_dir)
         self.assets: dict[str, Asset] = {}
         configs = resolve_characters(scene, self._asset)
-        self.instances: list[Instance] = []
-        builder = ModelBuilder()
         cycles: dict[tuple, AssetCycle] = {}
+        #: Every character of the shot, in the single-process arena layout (global body and slices).
+        self.all_instances: list[Instance] = []
         v0 = t0 = 0
-        for i_body, config in enumerate(configs):
-            asset = self._asset(config.settings.asset, config.settings.edge_length)
-            key = (asset.key, config.settings.edge_length, config.cycle)
-            if key not in cycles:
-                cycles[key] = asset.cycle(config.cycle)
-            character = transformed_character(asset.character, scale=config.scale, mirror=config.mirror,
-                                              name=config.name)
-            linear = config.scale * (MIRROR if config.mirror else np.eye(3))
-            mesh = character.mesh
-            instance = Instance(config, asset, character, cycles[key], i_body, linear, _yaw(config.heading),
-                                slice(v0, v0 + mesh.vertex_count), slice(t0, t0 + mesh.tet_count))
-            s = config.settings
-            material = HardeningCorotated(youngs_modulus=s.youngs_modulus, poisson_ratio=s.poisson_ratio,
-                                          density=s.density, hardening_strain=s.hardening_strain,
-                                          hardening_factor=s.hardening_factor)
-            instance.paint = character_paint(asset.character, s)  # brushes are in the asset's rest frame
-            q, _ = instance.pose(0.0)
-            x0, _ = instance.placed_by_layout(q, np.zeros_like(q))
-            builder.add_body(mesh, material, name=config.name, damping=s.damping, positions=x0,
-                             tet_parameters={k: v for k, v in instance.paint.items()
-                                             if k not in ("rest_weight", "target_stiffness", "target_damping")})
-            self.instances.append(instance)
-            v0 += mesh.vertex_count
-            t0 += mesh.tet_count
-        self.model = builder.finalize()
+        for index, config in enumerate(configs):
+            instance = self._instance(index, config, cycles, v0, t0)
+            self.all_instances.append(instance)
+            v0, t0 = instance.vertex_slice.stop, instance.tet_slice.stop
+        #: The rank simulating each character (all 0 in one process).
+        self.owner = np.zeros(len(configs), dtype=np.int64)
+        owned = np.arange(len(configs))
+        if self.ranks.size > 1:
+            from .partition import partition
+
+            parts = partition([c.position for c in configs], [i.character.mesh.tet_count for i in self.all_instances],
+                              self.ranks.size)
+            for rank, part in enumerate(parts):
+                self.owner[part] = rank
+            owned = parts[self.ranks.rank]
+        #: This rank's characters (all of them in one process), with their body and slices in its arena.
+        self.instances = []
+        v0 = t0 = 0
+        for body, index in enumerate(owned):
+            g = self.all_instances[index]
+            self.instances.append(dataclasses.replace(
+                g, body=body, vertex_slice=slice(v0, v0 + g.vertex_slice.stop - g.vertex_slice.start),
+                tet_slice=slice(t0, t0 + g.tet_slice.stop - g.tet_slice.start)))
+            v0, t0 = self.instances[-1].vertex_slice.stop, self.instances[-1].tet_slice.stop
+        self.model = _arena(self.instances)
         solver = scene.solver
         volume = None
         conserved = [i.body for i in self.instances if i.config.settings.volume]
@@ -177,12 +208,33 @@ class Shot:
                              max_strain_per_step=solver.max_strain_per_step, volume=volume)
         self.colliders = build_colliders(scene)
         self.contact = None
-        if solver.contact and len(self.instances) > 1:
-            from collision import BodyContact
+        if solver.contact and len(self.all_instances) > 1:
+            if self.ranks.size == 1:
+                from collision import BodyContact
 
-            self.contact = BodyContact(self.model, friction=solver.contact_friction)
+                self.contact = BodyContact(self.model, friction=solver.contact_friction)
+            else:
+                from .distributed import DistributedContact
+
+                self.contact = DistributedContact(_arena(self.all_instances), self.model, owned, self.owner,
+                                                  self.ranks, friction=solver.contact_friction)
         self._fields = None
         self.build_seconds = time.perf_counter() - started
+
+    def _instance(self, index: int, config: CharacterConfig, cycles: dict, v0: int, t0: int) -> "Instance":
+        """The shot's character ``index`` at vertex v0 and tet t0 of the single-process arena."""
+        asset = self._asset(config.settings.asset, config.settings.edge_length)
+        key = (asset.key, config.settings.edge_length, config.cycle)
+        if key not in cycles:
+            cycles[key] = asset.cycle(config.cycle)
+        character = transformed_character(asset.character, scale=config.scale, mirror=config.mirror,
+                                          name=config.name)
+        linear = config.scale * (MIRROR if config.mirror else np.eye(3))
+        mesh = character.mesh
+        instance = Instance(config, asset, character, cycles[key], index, linear, _yaw(config.heading),
+                            slice(v0, v0 + mesh.vertex_count), slice(t0, t0 + mesh.tet_count), index=index)
+        instance.paint = character_paint(asset.character, config.settings)  # brushes: the asset's rest frame
+        return instance
 
     def _asset(self, key: str, edge_length) -> Asset:
         cache_key = f"{key}@{edge_length}"
@@ -201,7 +253,7 @@ class Shot:
              "offset": i.config.offset, "speed": i.config.speed, "mirror": i.config.mirror, "scale": i.config.scale,
              "position": list(i.config.position), "heading": i.config.heading, "mode": i.config.settings.mode,
              "tets": i.character.mesh.tet_count, "settings": scene_to_json(i.config.settings)}
-            for i in self.instances]
+            for i in self.all_instances]
         return data
 
     # -- the frame loop -------------------------------------------------------------------------------------
@@ -277,7 +329,21 @@ class Shot:
                 continue
             frame_started = time.perf_counter()
             t0 = t_first + (index - 1) * period
-            substeps = max(1, math.ceil(period / solver.stable_dt(state, control) - 1e-9))
+            stable = self._stable_dt(state, control)
+            if not stable * MAX_SUBSTEPS_PER_FRAME >= period:  # also a NaN step: stop instead of hanging
+                v = state.velocities()
+                limits = [solver.cfl * float(model.host_tet_cfl_dt[i.tet_slice].min()) for i in self.instances]
+                error = substep_blowup(self.instances, state.positions(), v, frame=frame, period=period,
+                                       dt=stable, cfl_limits=limits)
+                if self.ranks.size > 1:  # every rank stops here; the one holding the culprit names it
+                    error.on_every_rank = True
+                    scores = self.ranks.allgather(substep_culprit(self.instances, v, limits, period)[1])
+                    blamed = int(np.argmax(scores))
+                    if blamed != self.ranks.rank:
+                        raise RuntimeError(f"rank {self.ranks.rank}: stopped at frame {frame} with the other ranks "
+                                           f"(rank {blamed} names the character)") from error
+                raise error
+            substeps = max(1, math.ceil(period / stable - 1e-9))
             dt = period / substeps
             contacts = 0
             for k in range(substeps):
@@ -288,13 +354,19 @@ class Shot:
                     collider.set_time(t_start)
                 solver.step(state, state, control, dt, colliders=self.colliders, targets=False)
                 if self.contact is not None:
-                    contacts += self.contact.resolve(state, dt)
-                    stats["max_depth"] = max(stats["max_depth"], float(self.contact.max_depth))
+                    found, depth = self._resolve_contact(state, dt)
+                    contacts += found
+                    stats["max_depth"] = max(stats["max_depth"], depth)
                 x, v = state.positions(), state.velocities()
+                if not (np.isfinite(x).all() and np.isfinite(v).all()):  # before the rigid layer's SVDs
+                    check_frame_state(self.instances, x, v, frame=frame)
                 self._place(x, v, masses, t_end, targets, target_velocities)
                 control.set_targets(positions=targets, velocities=target_velocities)
                 solver.apply_targets(state, control, dt)
                 self._drive(control, x, v, masses)
+            check_frame_state(self.instances, state.positions(), state.velocities(), frame=frame)
+            if self.ranks.size > 1:  # the shot's numbers, not this rank's
+                contacts, stats["max_depth"] = self.ranks.sum(contacts), self.ranks.max(stats["max_depth"])
             stats["substeps"] += substeps
             stats["contacts"] += contacts
             self._emit(on_frame, index, t0 + period, state, control, targets, stats,
@@ -312,26 +384,88 @@ class Shot:
                                               x[i.vertex_slice]).centroid for i in self.instances])
         frames = last - first + 1
         energy_end = self._energies(state, control)
-        return {
+        per_character = [
+            {"name": i.config.name, "asset": i.config.settings.asset, "cycle": i.config.cycle,
+             "mode": i.config.settings.mode, "tets": i.character.mesh.tet_count,
+             "max_local_deviation": float(stats["deviation"][n]),
+             "displacement": float(np.linalg.norm(end_centroids[n] - stats["start_centroids"][n]))}
+            for n, i in enumerate(self.instances)]
+        summary = {
             "shot": shot.name, "frames": frames, "frame_start": first, "frame_end": last, "fps": shot.fps,
-            "characters": len(self.instances), "tets": model.tet_count, "vertices": model.vertex_count,
+            "characters": len(self.all_instances), "tets": self.all_instances[-1].tet_slice.stop,
+            "vertices": self.all_instances[-1].vertex_slice.stop,
             "substeps": stats["substeps"], "contacts": stats["contacts"], "max_contact_depth": stats["max_depth"],
             "energy": {"start": stats["energy_start"], "end": energy_end, "max_kinetic": stats["max_kinetic"]},
             "resumed_after_frame": None if resume is None else first + start_index,
             "build_seconds": round(self.build_seconds, 3), "simulate_seconds": round(sim_seconds, 3),
             "seconds_per_frame": round(sim_seconds / max(frames - 1 - start_index, 1), 4),
-            "per_character": [
-                {"name": i.config.name, "asset": i.config.settings.asset, "cycle": i.config.cycle,
-                 "mode": i.config.settings.mode, "tets": i.character.mesh.tet_count,
-                 "max_local_deviation": float(stats["deviation"][n]),
-                 "displacement": float(np.linalg.norm(end_centroids[n] - stats["start_centroids"][n]))}
-                for n, i in enumerate(self.instances)],
+            "per_character": per_character,
         }
+        if self.ranks.size > 1:
+            summary.update(self._gather_summary(per_character, sim_seconds))
+        return summary
 
-    def _energies(self, state, control) -> dict:
-        """Total kinetic, elastic and gravitational energy [J] of the arena now."""
+    def _gather_summary(self, per_character: list, sim_seconds: float) -> dict:
+        """The per-character rows of every rank in shot order (each with its rank) and the exchange's cost."""
+        c = self.contact
+        mine = (self.ranks.rank, [i.index for i in self.instances], per_character,
+                0 if c is None else c.exchanged_bytes, 0.0 if c is None else c.exchange_seconds,
+                0 if c is None else c.cross_rank_substeps, sim_seconds, getattr(self.ranks, "bytes_sent", 0))
+        gathered = self.ranks.gather(mine)
+        if self.ranks.rank != 0:
+            return {}
+        rows = [None] * len(self.all_instances)
+        for rank, indices, part, *_ in gathered:
+            for index, row in zip(indices, part):
+                rows[index] = {**row, "rank": rank}
+        return {"per_character": rows, "mpi": {
+            "ranks": self.ranks.size, "characters_per_rank": [len(g[1]) for g in gathered],
+            "tets_per_rank": [int(sum(self.all_instances[k].character.mesh.tet_count for k in g[1]))
+                              for g in gathered],
+            "exchanged_bytes": int(sum(g[3] for g in gathered)),
+            "exchange_seconds_per_rank": [round(g[4], 3) for g in gathered],
+            "cross_rank_substeps": int(max(g[5] for g in gathered)),
+            "simulate_seconds_per_rank": [round(g[6], 3) for g in gathered],
+            "bytes_sent_per_rank": [int(g[7]) for g in gathered]}}
+
+    def _energies(self, state, control) -> dict | None:
+        """Total kinetic, elastic and gravitational energy [J] of the shot now: per body, summed in shot order
+        (on several ranks the bodies are gathered first, so the sums are the single process's; None on ranks
+        other than 0)."""
         e = self.solver.body_energies(state, control)
+        if self.ranks.size > 1:
+            gathered = self.ranks.gather(([i.index for i in self.instances], e))
+            if self.ranks.rank != 0:
+                return None
+            whole = {name: np.zeros(len(self.all_instances)) for name in e}
+            for indices, part in gathered:
+                for name in whole:
+                    whole[name][indices] = part[name]
+            e = whole
         return {name: float(values.sum()) for name, values in e.items()}
+
+    def _stable_dt(self, state, control) -> float:
+        """The substep limit [s] of the whole shot (every rank's arena)."""
+        if self.ranks.size == 1:
+            return self.solver.stable_dt(state, control)
+        limit, rate = self.solver.stable_dt_terms(state, control)
+        return self.solver.stable_dt_of(self.ranks.min(limit), self.ranks.max(rate))
+
+    def _resolve_contact(self, state, dt: float) -> tuple[int, float]:
+        """Contact between characters after a substep: (contacts, deepest [m]) of this rank's characters."""
+        if self.ranks.size == 1:
+            found = self.contact.resolve(state, dt)
+            return found, float(self.contact.max_depth)
+        return self.contact.resolve(state, dt)
+
+    def _global_layout(self, rank: int) -> list[tuple[slice, slice]]:
+        """(local vertex slice, global vertex slice) of each character rank ``rank`` simulates, in its order."""
+        out, v0 = [], 0
+        for index in np.flatnonzero(self.owner == rank):
+            g = self.all_instances[index].vertex_slice
+            out.append((slice(v0, v0 + g.stop - g.start), g))
+            v0 += g.stop - g.start
+        return out
 
     def _checkpoint(self, index: int, state, control, stats) -> dict:
         """Everything the frame loop carries from one frame to the next, after frame ``index``: the tet
@@ -342,13 +476,34 @@ class Shot:
         for n, i in enumerate(self.instances):
             if i.placement_rotation is not None:
                 rotations[n] = i.placement_rotation
-        return {"index": index, "x": state.x.to_numpy(), "v": state.v.to_numpy(),
-                "body_acceleration": control.body_acceleration.to_numpy(), "placement_rotation": rotations,
-                "rest_time": float(stats["rest_time"]), "step_count": int(self.solver.step_count),
-                "substeps": int(stats["substeps"]), "contacts": int(stats["contacts"]),
-                "max_depth": float(stats["max_depth"]), "deviation": stats["deviation"].copy(),
-                "start_centroids": stats["start_centroids"].copy(), "max_kinetic": float(stats["max_kinetic"]),
-                "energy_start": dict(stats["energy_start"])}
+        checkpoint = {"index": index, "x": state.x.to_numpy(), "v": state.v.to_numpy(),
+                      "body_acceleration": control.body_acceleration.to_numpy(), "placement_rotation": rotations,
+                      "rest_time": float(stats["rest_time"]), "step_count": int(self.solver.step_count),
+                      "substeps": int(stats["substeps"]), "contacts": int(stats["contacts"]),
+                      "max_depth": float(stats["max_depth"]), "deviation": stats["deviation"].copy(),
+                      "start_centroids": stats["start_centroids"].copy(),
+                      "max_kinetic": float(stats["max_kinetic"]),
+                      "energy_start": None if stats["energy_start"] is None else dict(stats["energy_start"])}
+        if self.ranks.size == 1:
+            return checkpoint
+        # Several ranks: rank 0 assembles the single-process checkpoint (so any rank count can resume it).
+        gathered = self.ranks.gather(checkpoint)
+        if self.ranks.rank != 0:
+            return None
+        V, B = self.all_instances[-1].vertex_slice.stop, len(self.all_instances)
+        whole = dict(checkpoint)
+        for key, shape in (("x", (V, 3)), ("v", (V, 3))):
+            whole[key] = np.zeros(shape, dtype=checkpoint[key].dtype)
+        for key, shape in (("body_acceleration", (B, 3)), ("placement_rotation", (B, 3, 3)),
+                           ("deviation", (B,)), ("start_centroids", (B, 3))):
+            whole[key] = np.zeros(shape, dtype=checkpoint[key].dtype)
+        for rank, part in enumerate(gathered):
+            owned = np.flatnonzero(self.owner == rank)
+            for local, glob in self._global_layout(rank):
+                whole["x"][glob], whole["v"][glob] = part["x"][local], part["v"][local]
+            for key in ("body_acceleration", "placement_rotation", "deviation", "start_centroids"):
+                whole[key][owned] = part[key]
+        return whole
 
     def _restore(self, checkpoint: dict, state, control, stats, rest_weight, targets, *, first: int,
                  last: int) -> int:
@@ -357,9 +512,18 @@ class Shot:
         if not 1 <= index < last - first:
             raise ValueError(f"resume: checkpoint after frame {first + index} is outside frames {first}..{last}")
         x, v = np.asarray(checkpoint["x"]), np.asarray(checkpoint["v"])
-        if x.shape != (self.model.vertex_count, 3) or v.shape != x.shape:
+        whole = self.all_instances[-1].vertex_slice.stop
+        if x.shape != (whole, 3) or v.shape != x.shape:
             raise ValueError(f"resume: checkpoint state has shape {x.shape}, the shot has "
-                             f"({self.model.vertex_count}, 3): the scene's characters changed")
+                             f"({whole}, 3): the scene's characters changed")
+        if self.ranks.size > 1:  # the single-process checkpoint: this rank's characters' parts of it
+            layout = self._global_layout(self.ranks.rank)
+            x = np.concatenate([x[glob] for _, glob in layout])
+            v = np.concatenate([v[glob] for _, glob in layout])
+            owned = [i.index for i in self.instances]
+            checkpoint = {**checkpoint, **{key: np.asarray(checkpoint[key])[owned] for key in
+                                           ("body_acceleration", "placement_rotation", "deviation",
+                                            "start_centroids")}}
         state.x.from_numpy(x.astype(state.x.to_numpy().dtype))
         state.v.from_numpy(v.astype(state.v.to_numpy().dtype))
         acc = np.asarray(checkpoint["body_acceleration"])
@@ -375,7 +539,7 @@ class Shot:
         stats["max_kinetic"] = float(checkpoint["max_kinetic"])
         stats["deviation"] = np.asarray(checkpoint["deviation"], np.float64).copy()
         stats["start_centroids"] = np.asarray(checkpoint["start_centroids"], np.float64).copy()
-        stats["energy_start"] = dict(checkpoint["energy_start"])
+        stats["energy_start"] = None if checkpoint["energy_start"] is None else dict(checkpoint["energy_start"])
         return index
 
     def _set_rest_state(self, control, t: float, rest_weight) -> None:
@@ -431,6 +595,15 @@ class Shot:
             centroid = rigid_state(self.model.host_mass[s], x[s], x[s]).centroid
             rows.append((i.config.name, surface, centroid, deviation))
         energy = self._energies(state, control)
+        if self.ranks.size > 1:  # rank 0 writes the frame: every rank's rows, in shot order
+            gathered = self.ranks.gather(([i.index for i in self.instances], rows))
+            if self.ranks.rank != 0:
+                return
+            ordered = [None] * len(self.all_instances)
+            for indices, part in gathered:
+                for k, row in zip(indices, part):
+                    ordered[k] = row
+            rows = ordered
         if stats["energy_start"] is None:
             stats["energy_start"] = energy
         stats["max_kinetic"] = max(stats["max_kinetic"], energy["kinetic"])
@@ -462,7 +635,7 @@ def _run_info(checkpoint_every: int) -> dict:
 
 def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool = False,
              from_frame: int | None = None, cache_dir=None, frame_start=None, frame_end=None,
-             obj: bool | None = None) -> dict:
+             obj: bool | None = None, ranks=None) -> dict:
     """Build and run a shot, writing ``shot.h5`` (flushed every frame, a checkpoint every
     ``scene.output.checkpoint_every`` frames), ``scene.resolved.json``, ``summary.json`` and with obj
     ``<name>_####.obj`` into the output folder. Returns the summary.
@@ -475,9 +648,19 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
     with ``scene`` as it is now (edited settings allowed; the same characters, frame range and precision):
     the frames up to the checkpoint stay bit for bit, the later ones are simulated again as a new take
     (recorded in the cache's ``takes`` and ``frames/take``).
+
+    ranks: the MPI ranks of the run (default :func:`crowd.distributed.world`: several under ``mpiexec``). On
+    several ranks each simulates its characters and rank 0 writes the same outputs as one process would.
     """
     from . import outputs
+    from .distributed import world
     from .shot_cache import ShotCacheWriter, config_hash, read_checkpoint
+
+    if ranks is None:
+        ranks = world()
+        if ranks.size > 1:
+            return _run_on_ranks(ranks, scene, output, overwrite=overwrite, resume=resume, from_frame=from_frame,
+                                 cache_dir=cache_dir, frame_start=frame_start, frame_end=frame_end, obj=obj)
 
     if resume and overwrite:
         raise ValueError("--resume and --overwrite: choose one (resume continues the cache, overwrite replaces it)")
@@ -492,7 +675,11 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
         info = _check_resumable(cache_path, first, last)
         if resim and not first <= from_frame <= last:
             raise ValueError(f"--from-frame {from_frame}: expected a frame in {first}..{last}")
-    shot = Shot(scene, cache_dir=cache_dir)
+    shot = Shot(scene, cache_dir=cache_dir, ranks=ranks)
+    if not (resume or resim):
+        overlap = placement_overlap(scene.path, shot.all_instances, (first - scene.shot.frame_start) / scene.shot.fps)
+        if overlap:
+            raise ConfigError(overlap)
     resolved = shot.resolved_json()
     run_info = _run_info(scene.output.checkpoint_every)
     checkpoint = None
@@ -536,27 +723,76 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
         (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
         characters = [{"name": i.config.name, "faces": i.character.surface_faces,
                        "rest_points": i.character.rest_surface, "asset": i.config.settings.asset,
-                       "cycle": i.config.cycle, "mode": i.config.settings.mode} for i in shot.instances]
+                       "cycle": i.config.cycle, "mode": i.config.settings.mode} for i in shot.all_instances]
         cache = ShotCacheWriter(folder / "shot.h5", characters=characters, fps=scene.shot.fps, frame_start=first,
                                 frame_end=last, scene_json=resolved, run_info=run_info)
     write_obj = scene.output.obj if obj is None else obj
-    with cache:
-        def on_frame(index, rows, frame):
-            cache.write_frame(index, rows, frame)
-            if write_obj:
-                for (name, points, _, _), i in zip(rows, shot.instances):
-                    outputs.write_obj(outputs.frame_path(folder, name, first + index, ".obj"), points,
-                                      i.character.surface_faces)
+    progress = {"writing": "the cache"}  # for the message of a full disk
+    with run_failures(cache_path, folder, first, progress):
+        with cache:
+            def on_frame(index, rows, frame):
+                progress["writing"] = f"frame {first + index}"
+                cache.write_frame(index, rows, frame)
+                if write_obj:
+                    for (name, points, _, _), i in zip(rows, shot.all_instances):
+                        outputs.write_obj(outputs.frame_path(folder, name, first + index, ".obj"), points,
+                                          i.character.surface_faces)
 
-        summary = shot.run(on_frame=on_frame, on_checkpoint=cache.write_checkpoint,
-                           checkpoint_every=scene.output.checkpoint_every, frame_start=first, frame_end=last,
-                           resume=checkpoint)
-    summary["take"] = cache.take
-    summary["outputs"] = {"cache": "shot.h5", "scene": "scene.resolved.json", "summary": "summary.json"}
-    tmp = folder / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    tmp.replace(folder / "summary.json")
+            if ranks.size > 1:  # the other ranks wait for this to start simulating their characters
+                ranks.bcast(("run", checkpoint, first, last))
+                ranks.started = True
+            summary = shot.run(on_frame=on_frame, on_checkpoint=cache.write_checkpoint,
+                               checkpoint_every=scene.output.checkpoint_every, frame_start=first, frame_end=last,
+                               resume=checkpoint)
+        progress["writing"] = "summary.json"
+        summary["take"] = cache.take
+        summary["outputs"] = {"cache": "shot.h5", "scene": "scene.resolved.json", "summary": "summary.json"}
+        tmp = folder / ".summary.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        tmp.replace(folder / "summary.json")
     return summary
+
+
+def _run_on_ranks(ranks, scene: Scene, output, *, cache_dir=None, **options) -> dict | None:
+    """:func:`run_shot` on several MPI ranks. Rank 0 checks, prepares and writes everything as one process
+    would and tells the others when to start (and from which checkpoint); they simulate their characters.
+    A rank that fails logs what failed and aborts the whole run (``MPI_Abort``): rank 0 has flushed every
+    frame it wrote, so the cache stays readable and ``--resume`` continues it, on any rank count."""
+    ranks.started = False
+    try:
+        if ranks.rank == 0:
+            try:
+                summary = run_shot(scene, output, cache_dir=cache_dir, ranks=ranks, **options)
+            except BaseException as exc:
+                if not ranks.started:  # the others are waiting to start: tell them to stop instead
+                    ranks.bcast(("stop", f"rank 0: {exc}"))
+                    raise
+                raise
+            if not ranks.started:  # nothing to simulate (a complete cache resumed)
+                ranks.bcast(("done", None))
+            return summary
+        shot = Shot(scene, cache_dir=cache_dir, ranks=ranks)
+        status = ranks.bcast(None)
+        if status[0] == "done":
+            return None
+        if status[0] == "stop":
+            raise SystemExit(2)  # rank 0 reports why
+        _, checkpoint, first, last = status
+        ranks.started = True
+        shot.run(on_frame=None, on_checkpoint=lambda index, checkpoint: None,
+                 checkpoint_every=scene.output.checkpoint_every, frame_start=first, frame_end=last,
+                 resume=checkpoint)
+        return None
+    except SystemExit:
+        raise
+    except BaseException as exc:
+        if not ranks.started or getattr(exc, "on_every_rank", False) or \
+                getattr(exc.__cause__, "on_every_rank", False):
+            raise  # every rank stops at the same point: each exits, rank 0 closing the cache
+        log.error("rank %d of %d failed: %s: %s; stopping every rank (the cache keeps the frames written "
+                  "so far; crowd run --resume continues it)", ranks.rank, ranks.size, type(exc).__name__, exc)
+        ranks.abort(1)
+        raise
 
 
 def _check_same_characters(path: Path, shot: Shot) -> None:
@@ -564,7 +800,7 @@ def _check_same_characters(path: Path, shot: Shot) -> None:
     from .shot_cache import read_shot_cache
 
     cached = read_shot_cache(path)["characters"]
-    now = {i.config.name: len(i.character.rest_surface) for i in shot.instances}
+    now = {i.config.name: len(i.character.rest_surface) for i in shot.all_instances}
     was = {name: len(c["rest_points"]) for name, c in cached.items()}
     if list(now) != list(was) or now != was:
         raise ValueError(f"{path}: --from-frame: the scene's characters ({', '.join(now)}) are not the cache's "

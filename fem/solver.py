@@ -197,8 +197,17 @@ class Solver:
 
     def stable_dt(self, state: State, control: Control) -> float:
         """Largest substep [s] allowed now: cfl * CFL limit, and the strain-rate limit."""
-        dt = self.cfl * self.model.cfl_dt
-        rate = float(fk.max_strain_rate(self.model, control, state.v))
+        return self.stable_dt_of(*self.stable_dt_terms(state, control))
+
+    def stable_dt_terms(self, state: State, control: Control) -> tuple[float, float]:
+        """(the arena's CFL limit [s], its largest strain rate now [1/s]): what :meth:`stable_dt` is made of.
+        Several arenas stepping together (a shot across MPI ranks) take the min of the limits and the max of
+        the rates, both exact, and get the one arena's substep from :meth:`stable_dt_of`."""
+        return float(self.model.cfl_dt), float(fk.max_strain_rate(self.model, control, state.v))
+
+    def stable_dt_of(self, cfl_limit: float, rate: float) -> float:
+        """The substep [s] for a CFL limit [s] and a strain rate [1/s] (see :meth:`stable_dt_terms`)."""
+        dt = self.cfl * cfl_limit
         if rate > 0.0:
             dt = min(dt, self.max_strain_per_step / rate)
         return dt

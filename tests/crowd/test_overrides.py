@@ -68,6 +68,7 @@ def test_override_paint_replaces_only_the_parameters_it_paints():
     ({"characters": ["hero"], "youngs_modulus": -1.0}, r"override\[0\]\.youngs_modulus"),
     ({"characters": ["hero"], "stifness": 3.0}, r"override\[0\].*stifness"),
     ({"characters": ["hero"], "speed": 0.0}, r"override\[0\]\.speed"),
+    ({"characters": ["hero"], "velocity": [0.0, 0.0, 3e4]}, r"override\[0\]\.velocity: expected a speed <= 100"),
 ])
 def test_override_errors_name_the_table_and_what_was_expected(override, message):
     with pytest.raises(ConfigError, match=message):
