@@ -206,6 +206,8 @@ class Shot:
             volume = VolumeProjection(self.model, bodies=conserved)
         self.solver = Solver(self.model, gravity=solver.gravity, cfl=solver.cfl,
                              max_strain_per_step=solver.max_strain_per_step, volume=volume)
+        if self.ranks.size > 1:  # the step's arena-wide branches are decided for the whole shot
+            self.solver.agree = lambda flag: bool(self.ranks.max(float(bool(flag))))
         self.colliders = build_colliders(scene)
         self.contact = None
         if solver.contact and len(self.all_instances) > 1:

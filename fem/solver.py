@@ -116,6 +116,10 @@ class Solver:
         self._constraints = VertexConstraints(V)
         #: Vertices in contact during the last substep.
         self.contact_count = 0
+        #: agree(flag) -> bool: the decision of every arena stepping with this one (default: this arena's own).
+        #: A shot across MPI ranks sets it to an any-reduction over the ranks, so the contact branches, which
+        #: re-solve every body, run in every rank's arena exactly when they run in the one-process arena.
+        self.agree = bool
 
     # -- public API ---------------------------------------------------------------------------------------
 
@@ -150,11 +154,14 @@ class Solver:
             collider.detect(m, cons, state_in.x, self._w, dt)
         if colliders:
             contacts = ck.count_contacts(cons)
-        if contacts:
+        # The contact branches re-solve every body of the arena, so whether they run must not depend on
+        # which bodies share the arena: arenas stepping together (MPI ranks) agree through self.agree.
+        in_contact = self.agree(contacts > 0)
+        if in_contact:
             it_pos += self._solve_damping(control, state_in.x, self._w, h)
             self._apply(control, state_in.x, self._w, h, self._ap, filtered=False)
             ck.contact_impulses(m, cons, self._rhs, self._ap)
-            if ck.friction_position(cons, self._w):
+            if self.agree(bool(ck.friction_position(cons, self._w))):
                 it_pos += self._solve_damping(control, state_in.x, self._w, h)
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
@@ -169,11 +176,11 @@ class Solver:
         sk.velocity_rhs(m, control, self._w, self._force, self._tet_force, *g, h, self._rhs)
         # Initial guess: the explicit kick M^-1 rhs, as for the position solve.
         sk.explicit_kick(m, self._rhs, self._w)
-        if contacts:
+        if in_contact:
             ck.velocity_constraints(control, cons)
         it_vel = self._solve_damping(control, x1, self._w, h)
         state_out.v.copy_from(self._w)
-        if contacts:
+        if in_contact:
             self._apply(control, x1, self._w, h, self._ap, filtered=False)
             ck.contact_impulses(m, cons, self._rhs, self._ap)
             ck.friction_velocity(control, cons, state_out.v)

@@ -242,3 +242,24 @@ def test_a_failing_rank_stops_every_rank_and_names_the_character(scene_file):
     assert "rank 0: stopped at frame 2 with the other ranks (rank 1 names the character)" in stderr, stderr
     assert "d: the simulation blew up at frame 2" in stderr and "substeps" in stderr, stderr
     assert read_shot_cache(out / "shot.h5")["frames_done"] == 1
+
+
+def test_the_demo_shot_on_two_ranks_is_the_single_process_shot(tmp_path):
+    """The built-in crowd shot's first frames (f32, one thread per process) on 1 and on 2 ranks: the same
+    surfaces, per-frame numbers and checkpointable state, bit for bit (its contacts start later in the shot:
+    the blob scene above has contacts across ranks from the start)."""
+    scene = Path(__file__).parents[2] / "examples" / "tilt_crowd.toml"
+    options = ["--frame-end", "4", "--threads", "1"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "OMPI_", "PMIX_"))}
+    single = subprocess.run([sys.executable, "-m", "crowd", "--quiet", "run", str(scene), "-o", str(tmp_path / "one"),
+                             *options], capture_output=True, text=True, env=env, timeout=600)
+    assert single.returncode == 0, single.stderr
+    two = _crowd_mpi(2, str(scene), "-o", str(tmp_path / "two"), *options)
+    _, stderr = two.communicate(timeout=600)
+    assert two.returncode == 0, stderr
+    ref, new = _assert_same(tmp_path / "one" / "shot.h5", tmp_path / "two" / "shot.h5")
+    assert len(ref["characters"]) == 16 and new["frames_done"] == 4
+    import json
+
+    mpi = json.loads((tmp_path / "two" / "summary.json").read_text())["mpi"]
+    assert sum(mpi["characters_per_rank"]) == 16 and min(mpi["characters_per_rank"]) > 0
