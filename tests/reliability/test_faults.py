@@ -93,20 +93,25 @@ def _frames_done(path: Path) -> int:
 
 def test_ctrl_c_at_a_random_frame_stops_cleanly_and_resumes_exactly(scene, reference, tmp_path, capsys,
                                                                     taichi_f64):
-    out = tmp_path / "interrupted"
-    cache = out / "shot.h5"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])}
-    # at frame 2 or 3, so at least three frames remain to be interrupted in (at frame 4 a loaded machine let
-    # the run finish frames 5 and 6 between the poll and the signal)
-    stop_at = int(np.random.default_rng(int(time.time())).integers(2, FRAME_END - 2))
-    process = subprocess.Popen([sys.executable, "-m", "crowd", "-q", "run", str(scene), "-o", str(out)], env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while _frames_done(cache) < stop_at and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert process.poll() is None, f"the run ended before frame {stop_at}: {process.communicate()[1][-2000:]}"
-    process.send_signal(signal.SIGINT)
-    _, err = process.communicate(timeout=60)
+    # at frame 2 or 3, so at least three frames remain to be interrupted in. On a loaded machine (the full
+    # suite runs MPI shots beside this) the test process can be descheduled long enough for the run to finish
+    # between the poll and the signal: it then exits 0 with a complete cache, which tests nothing, so that
+    # attempt is made again (at most three).
+    for attempt in range(3):
+        out = tmp_path / f"interrupted{attempt}"
+        cache = out / "shot.h5"
+        stop_at = int(np.random.default_rng(int(time.time())).integers(2, FRAME_END - 2))
+        process = subprocess.Popen([sys.executable, "-m", "crowd", "-q", "run", str(scene), "-o", str(out)],
+                                   env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 120
+        while _frames_done(cache) < stop_at and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert process.poll() is None, f"the run ended before frame {stop_at}: {process.communicate()[1][-2000:]}"
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=60)
+        if not (process.returncode == 0 and read_shot_cache(cache)["complete"]):
+            break
     assert process.returncode == 130, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     shot = read_shot_cache(cache)  # readable, incomplete, and says so
