@@ -102,8 +102,12 @@ def test_ctrl_c_at_a_random_frame_stops_cleanly_and_resumes_exactly(scene, refer
         out = tmp_path / f"interrupted{attempt}"
         cache = out / "shot.h5"
         stop_at = int(np.random.default_rng(int(time.time())).integers(2, FRAME_END - 2))
+        # SIGINT back to its default in the child: a suite started in the background (CI, nohup, make test from
+        # a script) runs with SIGINT ignored, a child inherits an ignored signal, and Python then never installs
+        # its KeyboardInterrupt handler, so the run would simply finish
         process = subprocess.Popen([sys.executable, "-m", "crowd", "-q", "run", str(scene), "-o", str(out)],
-                                   env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                   env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.monotonic() + 120
         while _frames_done(cache) < stop_at and process.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
