@@ -17,6 +17,8 @@ SAME, DIFFERENT, TROUBLE = 0, 1, 2
 
 
 def add_parsers(sub) -> None:
+    from .preview_cli import add_camera_options
+
     p = sub.add_parser("diff", help="compare two shot caches per character and frame (exit 0 same, 1 different)",
                        description="Compare shot cache B against A (two takes of a shot): per character and "
                                    "common frame, the max and RMS distance between corresponding surface vertices "
@@ -43,11 +45,7 @@ def add_parsers(sub) -> None:
                    help="side by side: render only this frame (a .png or folder)")
     p.add_argument("--width", type=int, default=640, help="side by side: width of each view [pixels] (default 640)")
     p.add_argument("--height", type=int, default=360, help="side by side: height [pixels] (default 360)")
-    p.add_argument("--camera-eye", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                   help="camera position [m] (default: a 3/4 elevated view framing both shots)")
-    p.add_argument("--camera-target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                   help="point the camera looks at [m] (default: the centre of both shots)")
-    p.add_argument("--fov", type=float, default=40.0, help="vertical field of view [deg] (default 40)")
+    add_camera_options(p, framing="both shots", centre="both shots")
     p.add_argument("--overwrite", action="store_true", help="replace existing plot and side-by-side files")
 
 

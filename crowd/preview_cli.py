@@ -5,6 +5,16 @@ from __future__ import annotations
 
 
 
+def add_camera_options(p, *, framing: str, centre: str) -> None:
+    """--camera-eye, --camera-target and --fov on parser ``p`` (shared by the commands that render a cache);
+    framing / centre: what the automatic camera frames and looks at, for the help."""
+    p.add_argument("--camera-eye", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help=f"camera position [m] (default: a 3/4 elevated view framing {framing})")
+    p.add_argument("--camera-target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help=f"point the camera looks at [m] (default: the centre of {centre})")
+    p.add_argument("--fov", type=float, default=40.0, help="vertical field of view [deg] (default 40)")
+
+
 def add_parsers(sub) -> None:
     """Add the ``preview`` subcommand to the argparse subparsers ``sub``."""
     p = sub.add_parser("preview", help="render a shot cache to MP4 / PNG (headless, CPU) and plot diagnostics",
@@ -18,11 +28,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--still", type=int, default=None, help="render only this frame (a .png or folder output)")
     p.add_argument("--width", type=int, default=1280, help="image width [pixels] (default 1280)")
     p.add_argument("--height", type=int, default=720, help="image height [pixels] (default 720)")
-    p.add_argument("--camera-eye", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                   help="camera position [m] (default: a 3/4 elevated view framing the whole shot)")
-    p.add_argument("--camera-target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                   help="point the camera looks at [m] (default: the centre of the shot)")
-    p.add_argument("--fov", type=float, default=40.0, help="vertical field of view [deg] (default 40)")
+    add_camera_options(p, framing="the whole shot", centre="the shot")
     p.add_argument("--plot", default=None, help="also write the diagnostics plot to this PNG")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.add_argument("--follow", action="store_true",
