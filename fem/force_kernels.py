@@ -13,8 +13,16 @@ with beta = k_R mu, alpha = k_R lam.
 Forces are written per tet corner into ``tet_force`` (tet_count, 4) and summed per vertex over the fixed
 incidence order of the Model (no atomics), so results are bitwise reproducible on CPU.
 
+The per-tet constants that depend only on the Model and the rest state, B, V0' and the damping coefficients
+(2 beta V0', alpha V0'), are kept on the Control (:func:`tet_constants`, run whenever the rest stretch is
+set), so the passes of a substep (two elastic, a dozen or more damping products) read 44 bytes per tet of
+them instead of recomputing them from 92.
+
 The SVD is ``ti.svd`` per tet, or on the CPU by default the SIMD-lane SVD of :mod:`fem.svd_kernels` in its
 own pass over a per-tet scratch (``backend.init(svd=...)``); both follow :func:`fem.svd.signed_svd`.
+A tet that needs no SVD (``Model.tet_needs_svd`` 0: a neo-Hookean kind 2 or 3 without diagonal damping)
+takes a fused pass instead, in every arena: F, P = a F + b cof(F) from I_C and J, corner forces; the SVD
+passes run only if some tet needs them (``Model.needs_svd``) and write only those tets.
 """
 
 
@@ -22,7 +30,8 @@ import taichi as ti
 
 from . import backend
 from . import svd_kernels as sv
-from .material_kernels import energy_density, principal_stress
+from .material_kernels import (energy_density, invariant_energy_density, invariant_stress_coefficients,
+                               principal_stress)
 
 
 @ti.func
@@ -44,8 +53,25 @@ def _store_corner_forces(tet_force: ti.template(), i_tet, G):
 
 @ti.func
 def _shape_matrix(model: ti.template(), control: ti.template(), t):
-    """B = Dm^-1 Fp^-1 of tet t, so F = Ds B."""
-    return model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
+    """B = Dm^-1 Fp^-1 of tet t, so F = Ds B (kept on the Control by :func:`tet_constants`)."""
+    return control.tet_shape[t]
+
+
+@ti.kernel
+def tet_constants(model: ti.template(), control: ti.template()):
+    """The Control's per-tet constants from its rest stretch Fp^-1: ``tet_shape`` B = Dm^-1 Fp^-1 (3, 3),
+    ``tet_volume`` V0' = V0 det Fp [m^3] and ``tet_damping_coefficients`` (2 k_R mu V0', k_R lam V0') [N s/m^2 m^3],
+    zero where a tet has no damping."""
+    for t in model.tet_indices:
+        fp_inverse = control.tet_rest_stretch_inverse[t]
+        volume = model.tet_rest_volume[t] / fp_inverse.determinant()
+        control.tet_shape[t] = model.tet_rest_inverse[t] @ fp_inverse
+        control.tet_volume[t] = volume
+        k_r = model.tet_damping[t]
+        coefficients = ti.Vector([0.0, 0.0])
+        if k_r > 0.0:
+            coefficients = ti.Vector([2.0 * k_r * model.tet_lame[t][0], k_r * model.tet_lame[t][1]]) * volume
+        control.tet_damping_coefficients[t] = coefficients
 
 
 @ti.func
@@ -53,11 +79,65 @@ def _elastic_corner_forces(model: ti.template(), control: ti.template(), t, B, U
                            tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     p_hat = principal_stress(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
     P = U @ ti.Matrix([[p_hat[0], 0.0, 0.0], [0.0, p_hat[1], 0.0], [0.0, 0.0, p_hat[2]]]) @ V.transpose()
-    volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
+    volume = control.tet_volume[t]
     if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
         tet_u[t] = U  # the diagonal damping model works in this frame; Green damping recomputes F
         tet_v[t] = V
     _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
+
+
+@ti.func
+def _cofactor(F):
+    """cof(F) = d det(F) / dF, columns c_i = f_j x f_k for the columns f of F."""
+    f0 = ti.Vector([F[0, 0], F[1, 0], F[2, 0]])
+    f1 = ti.Vector([F[0, 1], F[1, 1], F[2, 1]])
+    f2 = ti.Vector([F[0, 2], F[1, 2], F[2, 2]])
+    return ti.Matrix.cols([f1.cross(f2), f2.cross(f0), f0.cross(f1)])
+
+
+@ti.func
+def _invariants(F):
+    """(I_C = |F|^2, J = det F)."""
+    ic = 0.0
+    for i, j in ti.static(ti.ndrange(3, 3)):
+        ic += F[i, j] * F[i, j]
+    return ic, F.determinant()
+
+
+@ti.func
+def _invariant_corner_forces(model: ti.template(), control: ti.template(), x: ti.template(),
+                             tet_force: ti.template(), t):
+    B = _shape_matrix(model, control, t)
+    F = _edge_matrix(x, model.tet_indices[t]) @ B
+    ic, J = _invariants(F)
+    a, b = invariant_stress_coefficients(model.tet_material_kind[t], model.tet_material_parameters[t], ic, J)
+    P = a * F + b * _cofactor(F)
+    _store_corner_forces(tet_force, t, -control.tet_volume[t] * P @ B.transpose())
+
+
+@ti.func
+def _invariant_energy(model: ti.template(), control: ti.template(), x: ti.template(), t):
+    F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
+    ic, J = _invariants(F)
+    return control.tet_volume[t] * invariant_energy_density(model.tet_material_kind[t],
+                                                            model.tet_material_parameters[t], ic, J)
+
+
+@ti.kernel
+def elastic_tet_forces_invariant(model: ti.template(), control: ti.template(), x: ti.template(),
+                                 tet_force: ti.template()):
+    """Elastic corner forces at positions ``x`` of the tets that need no SVD: P = a F + b cof(F)."""
+    for t in model.tet_indices:
+        if model.tet_needs_svd[t] == 0:
+            _invariant_corner_forces(model, control, x, tet_force, t)
+
+
+@ti.kernel
+def tet_energies_invariant(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
+    """Elastic energy [J] at positions ``x`` of the tets that need no SVD, from I_C and J."""
+    for t in model.tet_indices:
+        if model.tet_needs_svd[t] == 0:
+            out[t] = _invariant_energy(model, control, x, t)
 
 
 @ti.func
@@ -73,13 +153,16 @@ def _svd_read(svd: ti.types.ndarray(), t):
 def elastic_tet_forces_scalar(model: ti.template(), control: ti.template(), x: ti.template(),
                               tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """SVD (``ti.svd``, one tet per loop item) and elastic corner forces of every tet at positions ``x``; keeps
-    U, V where diagonal damping needs them."""
+    U, V where diagonal damping needs them; the tets that need no SVD take the invariant form."""
     for t in model.tet_indices:
-        B = _shape_matrix(model, control, t)
-        F = _edge_matrix(x, model.tet_indices[t]) @ B
-        U, S, V = ti.svd(F, backend.real)
-        sigma = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
-        _elastic_corner_forces(model, control, t, B, U, sigma, V, tet_u, tet_v, tet_force)
+        if model.tet_needs_svd[t] != 0:
+            B = _shape_matrix(model, control, t)
+            F = _edge_matrix(x, model.tet_indices[t]) @ B
+            U, S, V = ti.svd(F, backend.real)
+            sigma = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
+            _elastic_corner_forces(model, control, t, B, U, sigma, V, tet_u, tet_v, tet_force)
+        else:
+            _invariant_corner_forces(model, control, x, tet_force, t)
 
 
 @ti.kernel
@@ -95,11 +178,12 @@ def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.te
 @ti.kernel
 def elastic_tet_forces_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                                 tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
-    """Elastic corner forces of every tet from the U, sigma, V of the lane scratch ``svd``."""
+    """Elastic corner forces of the tets that need the SVD, from the U, sigma, V of the lane scratch ``svd``."""
     for t in model.tet_indices:
-        U, sigma, V = _svd_read(svd, t)
-        _elastic_corner_forces(model, control, t, _shape_matrix(model, control, t), U, sigma, V, tet_u, tet_v,
-                               tet_force)
+        if model.tet_needs_svd[t] != 0:
+            U, sigma, V = _svd_read(svd, t)
+            _elastic_corner_forces(model, control, t, _shape_matrix(model, control, t), U, sigma, V, tet_u,
+                                   tet_v, tet_force)
 
 
 def _lane_scratch(model):
@@ -117,15 +201,48 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     keeps U, V in ``tet_u``, ``tet_v`` (tet_count, 3, 3) where diagonal damping needs them.
 
     With ``backend.config().svd == "lanes"``: F per tet, the SIMD-lane SVD (:mod:`fem.svd_kernels`), then the
-    stresses, three launches over a (21, tet_count) scratch; else one ``ti.svd`` kernel.
+    stresses, three launches over a (21, tet_count) scratch; else one ``ti.svd`` kernel. A Model that needs no
+    SVD (``model.tet_needs_svd`` 0) take :func:`elastic_tet_forces_invariant`; the SVD passes run only if some
+    tet needs them.
     """
     if backend.config().svd != "lanes":
         elastic_tet_forces_scalar(model, control, x, tet_u, tet_v, tet_force)
         return
-    svd = _lane_scratch(model)
-    deformation_gradients(model, control, x, svd)
-    sv.signed_svd_scratch(svd)
-    elastic_tet_forces_from_svd(model, control, svd, tet_u, tet_v, tet_force)
+    if model.needs_svd:
+        svd = _lane_scratch(model)
+        deformation_gradients(model, control, x, svd)
+        sv.signed_svd_scratch(svd)
+        elastic_tet_forces_from_svd(model, control, svd, tet_u, tet_v, tet_force)
+    if model.has_invariant_tets:
+        elastic_tet_forces_invariant(model, control, x, tet_force)
+
+
+@ti.func
+def _damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
+                           tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template(), t):
+    """Corner forces of tet t's damping stress for velocities ``w``: with c = (2 beta V0', alpha V0'),
+    G = -(c0 e + c1 tr(e) I) in the damping model's frame, mapped back and times B^T."""
+    c = control.tet_damping_coefficients[t]
+    G = ti.Matrix.zero(float, 3, 3)
+    if c[0] > 0.0 or c[1] > 0.0:
+        idx = model.tet_indices[t]
+        B = control.tet_shape[t]
+        f_dot = _edge_matrix(w, idx) @ B
+        eye = ti.Matrix.identity(float, 3)
+        P = ti.Matrix.zero(float, 3, 3)
+        if model.tet_damping_model[t] == 0:
+            U = tet_u[t]
+            V = tet_v[t]
+            r = U.transpose() @ f_dot @ V
+            e = 0.5 * (r + r.transpose())
+            P = U @ (c[0] * e + c[1] * e.trace() * eye) @ V.transpose()
+        else:
+            F = _edge_matrix(x, idx) @ B
+            r = F.transpose() @ f_dot
+            e = 0.5 * (r + r.transpose())
+            P = F @ (c[0] * e + c[1] * e.trace() * eye)
+        G = -P @ B.transpose()
+    _store_corner_forces(tet_force, t, G)
 
 
 @ti.kernel
@@ -134,30 +251,18 @@ def damping_tet_forces(model: ti.template(), control: ti.template(), x: ti.templ
     """Corner forces D(x) w of the damping stress for velocities ``w`` at positions ``x``; U, V frozen
     from the last :func:`elastic_tet_forces` call at the same ``x``."""
     for t in model.tet_indices:
-        k_r = model.tet_damping[t]
-        G = ti.Matrix.zero(float, 3, 3)
-        if k_r > 0.0:
-            idx = model.tet_indices[t]
-            B = model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
-            f_dot = _edge_matrix(w, idx) @ B
-            beta = k_r * model.tet_lame[t][0]
-            alpha = k_r * model.tet_lame[t][1]
-            eye = ti.Matrix.identity(float, 3)
-            P = ti.Matrix.zero(float, 3, 3)
-            if model.tet_damping_model[t] == 0:
-                U = tet_u[t]
-                V = tet_v[t]
-                r = U.transpose() @ f_dot @ V
-                e = 0.5 * (r + r.transpose())
-                P = U @ (2.0 * beta * e + alpha * e.trace() * eye) @ V.transpose()
-            else:
-                F = _edge_matrix(x, idx) @ B
-                r = F.transpose() @ f_dot
-                e = 0.5 * (r + r.transpose())
-                P = F @ (2.0 * beta * e + alpha * e.trace() * eye)
-            volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
-            G = -volume * P @ B.transpose()
-        _store_corner_forces(tet_force, t, G)
+        _damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
+
+
+@ti.kernel
+def damping_tet_forces_of_active(model: ti.template(), control: ti.template(), x: ti.template(),
+                                 w: ti.template(), tet_u: ti.template(), tet_v: ti.template(),
+                                 tet_force: ti.template(), body_active: ti.template()):
+    """:func:`damping_tet_forces` for the tets of bodies with ``body_active[b] != 0`` only (the damping CG's
+    product: a converged body's search direction no longer moves, so its corner forces are not read)."""
+    for t in model.tet_indices:
+        if body_active[model.tet_body[t]] != 0:
+            _damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
 
 
 @ti.kernel
@@ -173,26 +278,29 @@ def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti
 
 @ti.func
 def _tet_energy(model: ti.template(), control: ti.template(), t, sigma):
-    volume = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
-    return volume * energy_density(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
+    return control.tet_volume[t] * energy_density(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
 
 
 @ti.kernel
 def tet_energies_scalar(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
     """Elastic energy of every tet [J] at positions ``x`` (``ti.svd``)."""
     for t in model.tet_indices:
-        F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
-        _, S, _ = ti.svd(F, backend.real)
-        out[t] = _tet_energy(model, control, t, ti.Vector([S[0, 0], S[1, 1], S[2, 2]]))
+        if model.tet_needs_svd[t] != 0:
+            F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
+            _, S, _ = ti.svd(F, backend.real)
+            out[t] = _tet_energy(model, control, t, ti.Vector([S[0, 0], S[1, 1], S[2, 2]]))
+        else:
+            out[t] = _invariant_energy(model, control, x, t)
 
 
 @ti.kernel
 def tet_energies_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                           out: ti.template()):
-    """Elastic energy of every tet [J] from the sigma of the lane scratch ``svd``."""
+    """Elastic energy [J] of the tets that need the SVD, from the sigma of the lane scratch ``svd``."""
     for t in model.tet_indices:
-        sigma = ti.Vector([svd[sv.ROW_SIGMA + i, t] for i in ti.static(range(3))])
-        out[t] = _tet_energy(model, control, t, sigma)
+        if model.tet_needs_svd[t] != 0:
+            sigma = ti.Vector([svd[sv.ROW_SIGMA + i, t] for i in ti.static(range(3))])
+            out[t] = _tet_energy(model, control, t, sigma)
 
 
 def tet_energies(model, control, x, out) -> None:
@@ -201,10 +309,13 @@ def tet_energies(model, control, x, out) -> None:
     if backend.config().svd != "lanes":
         tet_energies_scalar(model, control, x, out)
         return
-    svd = _lane_scratch(model)
-    deformation_gradients(model, control, x, svd)
-    sv.signed_svd_scratch(svd)
-    tet_energies_from_svd(model, control, svd, out)
+    if model.needs_svd:
+        svd = _lane_scratch(model)
+        deformation_gradients(model, control, x, svd)
+        sv.signed_svd_scratch(svd)
+        tet_energies_from_svd(model, control, svd, out)
+    if model.has_invariant_tets:
+        tet_energies_invariant(model, control, x, out)
 
 
 @ti.kernel
@@ -212,9 +323,7 @@ def max_strain_rate(model: ti.template(), control: ti.template(), v: ti.template
     """max over tets of max |F_dot_ij| [1/s] (an exact max, so order-independent)."""
     result = 0.0
     for t in model.tet_indices:
-        idx = model.tet_indices[t]
-        B = model.tet_rest_inverse[t] @ control.tet_rest_stretch_inverse[t]
-        f_dot = _edge_matrix(v, idx) @ B
+        f_dot = _edge_matrix(v, model.tet_indices[t]) @ _shape_matrix(model, control, t)
         m = 0.0
         for a, b in ti.static(ti.ndrange(3, 3)):
             m = ti.max(m, ti.abs(f_dot[a, b]))

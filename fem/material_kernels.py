@@ -9,6 +9,9 @@ parameter vector ``p`` is ``Material.kernel_parameters()``; ``kind`` is ``Materi
 - 2 stable neo-Hookean (Smith, de Goes, Kim 2018) with the Lame remap, p = (mu', lam', alpha, -);
 - 3 neo-Hookean with the energy-consistent J-threshold extrapolation, p = (mu, lam, J0, -).
 
+Kinds 2 and 3 depend on F only through I_C = |F|^2 and J = det F, so their stress is also written without
+an SVD (:func:`invariant_stress_coefficients`): P = a F + b cof(F) with P_hat = a sigma + b dJ the same pair.
+
 The float64 numpy implementation in :mod:`fem.materials` is the oracle these are tested against.
 """
 
@@ -65,6 +68,43 @@ def _nh_volume_terms(J, mu, lam, j0):
 
 
 @ti.func
+def needs_svd(kind):
+    """Whether a model of ``kind`` needs the SVD of F (the corotated ones) or only I_C and J."""
+    return kind == KIND_COROTATED or kind == KIND_HARDENING
+
+
+@ti.func
+def invariant_stress_coefficients(kind, p, ic, J):
+    """(a, b) with P = a F + b cof(F) (P_hat = a sigma + b dJ) for kinds 2 and 3, from I_C and J."""
+    a = p[0]
+    b = 0.0
+    if kind == KIND_STABLE_NEO_HOOKEAN:
+        a = p[0] * (1.0 - 1.0 / (ic + 1.0))
+        b = p[1] * (J - p[2])
+    else:
+        _, dg = _nh_volume_terms(J, p[0], p[1], p[2])
+        b = dg
+    return a, b
+
+
+@ti.func
+def invariant_energy_density(kind, p, ic, J):
+    """psi [J/m^3] of kinds 2 and 3 from I_C and J, zero at F = I."""
+    mu = p[0]
+    lam = p[1]
+    result = 0.0
+    if kind == KIND_STABLE_NEO_HOOKEAN:
+        alpha = p[2]
+        rest = -0.5 * mu * ti.log(4.0) + 0.5 * lam * (1.0 - alpha) * (1.0 - alpha)
+        result = 0.5 * mu * (ic - 3.0) - 0.5 * mu * ti.log(ic + 1.0) + 0.5 * lam * (J - alpha) * (J - alpha) \
+            - rest
+    else:
+        g, _ = _nh_volume_terms(J, mu, lam, p[2])
+        result = 0.5 * mu * (ic - 3.0) + g
+    return result
+
+
+@ti.func
 def principal_stress(kind, p, sigma):
     """P_hat [Pa], shape (3,), for signed stretches ``sigma`` (3,) and parameters ``p`` (4,)."""
     mu = p[0]
@@ -79,16 +119,11 @@ def principal_stress(kind, p, sigma):
             s = ti.abs(eps[i])
             sign = 1.0 if eps[i] >= 0.0 else -1.0
             result[i] = 2.0 * mu * sign * _hardening_d(s, p[2], p[3]) + lam * trace
-    elif kind == KIND_STABLE_NEO_HOOKEAN:
-        ic = sigma.dot(sigma)
-        J = sigma[0] * sigma[1] * sigma[2]
-        dj = ti.Vector([sigma[1] * sigma[2], sigma[0] * sigma[2], sigma[0] * sigma[1]])
-        result = mu * (1.0 - 1.0 / (ic + 1.0)) * sigma + lam * (J - p[2]) * dj
     else:
         J = sigma[0] * sigma[1] * sigma[2]
         dj = ti.Vector([sigma[1] * sigma[2], sigma[0] * sigma[2], sigma[0] * sigma[1]])
-        _, dg = _nh_volume_terms(J, mu, lam, p[2])
-        result = mu * sigma + dg * dj
+        a, b = invariant_stress_coefficients(kind, p, sigma.dot(sigma), J)
+        result = a * sigma + b * dj
     return result
 
 
@@ -106,16 +141,6 @@ def energy_density(kind, p, sigma):
         for i in ti.static(range(3)):
             result += 2.0 * mu * _hardening_d_integral(ti.abs(eps[i]), p[2], p[3])
         result += 0.5 * lam * trace * trace
-    elif kind == KIND_STABLE_NEO_HOOKEAN:
-        alpha = p[2]
-        ic = sigma.dot(sigma)
-        J = sigma[0] * sigma[1] * sigma[2]
-        rest = -0.5 * mu * ti.log(4.0) + 0.5 * lam * (1.0 - alpha) * (1.0 - alpha)
-        result = 0.5 * mu * (ic - 3.0) - 0.5 * mu * ti.log(ic + 1.0) + 0.5 * lam * (J - alpha) * (J - alpha) \
-            - rest
     else:
-        ic = sigma.dot(sigma)
-        J = sigma[0] * sigma[1] * sigma[2]
-        g, _ = _nh_volume_terms(J, mu, lam, p[2])
-        result = 0.5 * mu * (ic - 3.0) + g
+        result = invariant_energy_density(kind, p, sigma.dot(sigma), sigma[0] * sigma[1] * sigma[2])
     return result

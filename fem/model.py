@@ -16,6 +16,7 @@ import numpy as np
 import taichi as ti
 
 from . import backend
+from . import force_kernels as fk
 from .materials import Material
 from .mesh import TetMesh
 from .paint import tet_material_arrays
@@ -153,6 +154,14 @@ class Model:
         self.host_damping = np.concatenate(damp)
         self.host_damping_model = np.concatenate(damp_model)
         self.host_tet_cfl_dt = np.concatenate(tet_cfl)
+        #: Per tet: whether it needs the SVD of F, for a corotated material (kinds 0, 1) or diagonal damping
+        #: (which works in the SVD frame). The others (neo-Hookean kinds, no diagonal damping) always take
+        #: the invariant form with no SVD, whatever else shares the arena, so a body steps the same bits
+        #: alone or with others.
+        self.host_tet_needs_svd = (np.isin(self.host_material_kind, (0, 1))
+                                   | ((self.host_damping > 0.0) & (self.host_damping_model == 0)))
+        self.needs_svd = bool(self.host_tet_needs_svd.any())
+        self.has_invariant_tets = not bool(self.host_tet_needs_svd.all())
         self.host_body_vertex_start = np.array([b.vertex_start for b in rows], np.int32)
         self.host_body_vertex_count = np.array([b.vertex_count for b in rows], np.int32)
         self.host_body_tet_start = np.array([b.tet_start for b in rows], np.int32)
@@ -177,6 +186,8 @@ class Model:
         self.vertex_incidence_offsets = ti.field(ti.i32, V + 1)
         self.vertex_incidence_entries = ti.field(ti.i32, 4 * T)
         self.tet_indices = ti.Vector.field(4, ti.i32, T)
+        self.tet_body = ti.field(ti.i32, T)
+        self.tet_needs_svd = ti.field(ti.i32, T)
         self.tet_rest_inverse = ti.Matrix.field(3, 3, float, T)
         self.tet_rest_volume = ti.field(float, T)
         self.tet_material_kind = ti.field(ti.i32, T)
@@ -195,6 +206,8 @@ class Model:
         self.vertex_incidence_offsets.from_numpy(self.host_incidence_offsets)
         self.vertex_incidence_entries.from_numpy(self.host_incidence_entries)
         self.tet_indices.from_numpy(self.host_tets)
+        self.tet_body.from_numpy(self.host_tet_body)
+        self.tet_needs_svd.from_numpy(self.host_tet_needs_svd.astype(np.int32))
         self.tet_rest_inverse.from_numpy(backend.to_real(self.host_rest_inverse))
         self.tet_rest_volume.from_numpy(backend.to_real(self.host_rest_volume))
         self.tet_material_kind.from_numpy(self.host_material_kind)
@@ -277,6 +290,10 @@ class Control:
     vertex_target_velocity [m/s], vertex_target_stiffness k [1/s^2] and vertex_target_damping c [1/s], both
     per unit mass so a spring behaves the same at any mesh resolution; zero (the default) switches a vertex's
     spring off.
+
+    Derived from the rest stretch whenever it is set (:func:`fem.force_kernels.tet_constants`), per tet:
+    tet_shape B = Dm^-1 Fp^-1 (tet_count, 3, 3) [1/m], tet_volume V0 det Fp [m^3] and
+    tet_damping_coefficients (2 k_R mu, k_R lam) V0 det Fp (tet_count, 2) [Pa s m^3].
     """
 
     def __init__(self, model: Model):
@@ -285,6 +302,9 @@ class Control:
         self.vertex_pin_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.body_acceleration = ti.Vector.field(3, float, model.body_count)
         self.tet_rest_stretch_inverse = ti.Matrix.field(3, 3, float, model.tet_count)
+        self.tet_shape = ti.Matrix.field(3, 3, float, model.tet_count)
+        self.tet_volume = ti.field(float, model.tet_count)
+        self.tet_damping_coefficients = ti.Vector.field(2, float, model.tet_count)
         self.vertex_target_position = ti.Vector.field(3, float, model.vertex_count)
         self.vertex_target_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.vertex_target_stiffness = ti.field(float, model.vertex_count)
@@ -306,6 +326,7 @@ class Control:
         self.body_acceleration.fill(0.0)
         eye = np.broadcast_to(np.eye(3), (model.tet_count, 3, 3)).copy()
         self.tet_rest_stretch_inverse.from_numpy(backend.to_real(eye))
+        fk.tet_constants(model, self)
 
     def pin(self, vertex_indices, *, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make arena vertices kinematic, moving at ``velocity`` [m/s] (one (3,) or (k, 3))."""
@@ -334,6 +355,7 @@ class Control:
         if (np.linalg.det(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
         self.tet_rest_stretch_inverse.from_numpy(backend.to_real(values))
+        fk.tet_constants(self.model, self)
 
     def set_targets(self, *, positions=None, velocities=None, stiffness=None, damping=None) -> None:
         """Target springs: positions [m] and velocities [m/s] (vertex_count, 3); stiffness [1/s^2] and

@@ -106,6 +106,8 @@ class Solver:
         self._tet_energy = ti.field(float, T)
         self._force, self._rhs, self._w, self._r, self._z, self._p, self._ap = (vec() for _ in range(7))
         self._x_new = vec()
+        self._vertex_term = ti.field(float, V)
+        self._vertex_aux = ti.field(float, V)
         self._chunk = ti.field(float, C)
         self._chunk_aux = ti.field(float, C)
         self._chunk_flag = ti.field(ti.i32, C)
@@ -277,7 +279,7 @@ class Solver:
 
     def check_finite(self, state: State) -> None:
         """Raise :class:`SimulationError` if any body has a non-finite position or velocity."""
-        if sk.count_non_finite(self.model, state.x, state.v, self._chunk_flag) == 0:
+        if sk.count_non_finite(self.model, state.x, state.v, self._vertex_term, self._chunk_flag) == 0:
             return
         chunk_body = np.searchsorted(self.model.host_body_vertex_start, self.model.host_chunk_start, side="right") - 1
         bad = np.unique(chunk_body[self._chunk_flag.to_numpy() != 0])
@@ -303,15 +305,16 @@ class Solver:
         sk.set_initial_guess(self._constraints, guess, self._w)
         self._apply(control, x, self._w, h, self._ap)
         active = sk.cg_start(m, self._constraints, self._rhs, self._ap, self._r, self._z, self._p,
-                             self.cg_tolerance, self._cg_floor, self._chunk, self._chunk_aux, self._body_rz,
-                             self._body_threshold, self._body_active)
+                             self.cg_tolerance, self._cg_floor, self._vertex_term, self._vertex_aux, self._chunk,
+                             self._chunk_aux, self._body_rz, self._body_threshold, self._body_active)
         if active == 0:
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):
-            fk.damping_tet_forces(m, control, x, self._p, self._tet_u, self._tet_v, self._tet_force)
-            sk.cg_apply_alpha(m, self._constraints, self._tet_force, self._p, h, self._ap, self._chunk,
-                              self._body_rz, self._body_active, self._body_alpha)
-            if sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._chunk, self._body_rz,
-                            self._body_threshold, self._body_active, self._body_alpha) == 0:
+            fk.damping_tet_forces_of_active(m, control, x, self._p, self._tet_u, self._tet_v, self._tet_force,
+                                            self._body_active)
+            sk.cg_apply_alpha(m, self._constraints, self._tet_force, self._p, h, self._ap, self._vertex_term,
+                              self._chunk, self._body_rz, self._body_active, self._body_alpha)
+            if sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._vertex_term, self._chunk,
+                            self._body_rz, self._body_threshold, self._body_active, self._body_alpha) == 0:
                 return iteration
         return self.cg_max_iterations

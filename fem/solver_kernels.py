@@ -2,7 +2,10 @@
 
 The damping systems (M - h D) w = rhs are block diagonal over bodies, so CG runs per body: every body has its
 own alpha, beta and convergence flag, and its dot products are fixed-order sums (serial inside chunks of
-at most ``REDUCTION_CHUNK`` vertices, then serial over the body's chunks). A body therefore takes the same
+at most ``REDUCTION_CHUNK`` vertices, then serial over the body's chunks). The per-vertex terms of a sum are
+computed in a vertex-parallel loop into a scratch ``vertex_term`` (vertex_count,) and only their serial sum
+runs per chunk: a chunk loop doing the vector work itself measured 10x slower (831 against 77 us for a
+20k-vertex CG update on 2 threads). A body therefore takes the same
 iterations and gives the same bits whether it is alone in the arena or with others, on any thread count.
 Constrained vertices (pins, contacts: :mod:`fem.contact_kernels`) keep their prescribed velocity components;
 the residual and search directions are filtered by the per-vertex projection.
@@ -34,18 +37,29 @@ def system_apply(model: ti.template(), cons: ti.template(), tet_force: ti.templa
         out[i] = _apply_vertex(model, cons, tet_force, p, h, i, filtered)
 
 
+@ti.func
+def chunk_sum(model: ti.template(), vertex_term: ti.template(), c):
+    """Serial sum of ``vertex_term`` over chunk c, in vertex order."""
+    s = 0.0
+    for i in range(model.chunk_start[c], model.chunk_end[c]):
+        s += vertex_term[i]
+    return s
+
+
 @ti.kernel
 def cg_apply_alpha(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
-                   h: float, ap: ti.template(), chunk_out: ti.template(), body_rz: ti.template(),
-                   body_active: ti.template(), body_alpha: ti.template()):
-    """Ap = S (M - h D) p and alpha = rz / (p . Ap) per body, in one pass over fixed-order chunks."""
-    for c in model.chunk_start:
-        s = 0.0
-        for i in range(model.chunk_start[c], model.chunk_end[c]):
+                   h: float, ap: ti.template(), vertex_term: ti.template(), chunk_out: ti.template(),
+                   body_rz: ti.template(), body_active: ti.template(), body_alpha: ti.template()):
+    """Ap = S (M - h D) p and alpha = rz / (p . Ap) per body; converged bodies are skipped (alpha 0)."""
+    for i in ap:
+        term = 0.0
+        if body_active[model.vertex_body[i]] != 0:
             value = _apply_vertex(model, cons, tet_force, p, h, i, True)
             ap[i] = value
-            s += p[i].dot(value)
-        chunk_out[c] = s
+            term = p[i].dot(value)
+        vertex_term[i] = term
+    for c in model.chunk_start:
+        chunk_out[c] = chunk_sum(model, vertex_term, c)
     for b in body_alpha:
         pap = _body_sum(model, chunk_out, b)
         alpha = 0.0
@@ -79,7 +93,8 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
 @ti.kernel
 def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template(),
              r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float, floor: float,
-             chunk_out: ti.template(), chunk_aux: ti.template(), body_rz: ti.template(),
+             vertex_term: ti.template(), vertex_aux: ti.template(), chunk_out: ti.template(),
+             chunk_aux: ti.template(), body_rz: ti.template(),
              body_threshold: ti.template(), body_active: ti.template()) -> ti.i32:
     """r = S (rhs - A w) (``applied`` = A w for the initial guess), z = p = M^-1 r; per-body thresholds.
     Returns the number of bodies still active.
@@ -90,19 +105,17 @@ def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), appl
     and torque, and the solution conserves linear and angular momentum however early CG stops (a Jacobi
     preconditioner with the damping diagonal cut the iterations by 40 % but broke momentum by 1e-7 relative).
     """
+    for i in r:
+        res = project(cons, i, rhs[i] - applied[i])
+        zi = res / model.vertex_mass[i]
+        r[i] = res
+        z[i] = zi
+        p[i] = zi
+        vertex_term[i] = res.dot(zi)
+        vertex_aux[i] = rhs[i].dot(rhs[i] / model.vertex_mass[i])
     for c in model.chunk_start:
-        rz = 0.0
-        bb = 0.0
-        for i in range(model.chunk_start[c], model.chunk_end[c]):
-            res = project(cons, i, rhs[i] - applied[i])
-            zi = res / model.vertex_mass[i]
-            r[i] = res
-            z[i] = zi
-            p[i] = zi
-            rz += res.dot(zi)
-            bb += rhs[i].dot(rhs[i] / model.vertex_mass[i])
-        chunk_out[c] = rz
-        chunk_aux[c] = bb
+        chunk_out[c] = chunk_sum(model, vertex_term, c)
+        chunk_aux[c] = chunk_sum(model, vertex_aux, c)
     for b in body_rz:
         rz = _body_sum(model, chunk_out, b)
         # Converged when the residual (mass norm) fell by ``tolerance`` from its start, or reached the
@@ -118,19 +131,24 @@ def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), appl
 
 @ti.kernel
 def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(), w: ti.template(), r: ti.template(),
-              z: ti.template(), chunk_out: ti.template(), body_rz: ti.template(),
+              z: ti.template(), vertex_term: ti.template(), chunk_out: ti.template(), body_rz: ti.template(),
               body_threshold: ti.template(), body_active: ti.template(), body_alpha: ti.template()) -> ti.i32:
     """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p; returns the bodies still active (on the
-    CPU a launch waits for its kernel anyway, so the convergence test costs no extra launch)."""
-    for c in model.chunk_start:
-        s = 0.0
-        alpha = body_alpha[model.vertex_body[model.chunk_start[c]]]  # a chunk lies inside one body
-        for i in range(model.chunk_start[c], model.chunk_end[c]):
+    CPU a launch waits for its kernel anyway, so the convergence test costs no extra launch). Bodies that
+    had converged before this iteration are left as they are."""
+    for i in w:
+        term = 0.0
+        b = model.vertex_body[i]
+        if body_active[b] != 0:
+            alpha = body_alpha[b]
             w[i] += alpha * p[i]
             r[i] -= alpha * ap[i]
-            z[i] = r[i] / model.vertex_mass[i]
-            s += r[i].dot(z[i])
-        chunk_out[c] = s
+            zi = r[i] / model.vertex_mass[i]
+            z[i] = zi
+            term = r[i].dot(zi)
+        vertex_term[i] = term
+    for c in model.chunk_start:
+        chunk_out[c] = chunk_sum(model, vertex_term, c)
     for b in body_rz:
         rz_new = _body_sum(model, chunk_out, b)
         beta = 0.0
@@ -211,14 +229,16 @@ def _finite(value):
 
 
 @ti.kernel
-def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), chunk_flag: ti.template()) -> ti.i32:
+def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), vertex_term: ti.template(),
+                     chunk_flag: ti.template()) -> ti.i32:
     """chunk_flag[c] = 1 where chunk c holds a NaN or infinite position or velocity; returns how many."""
+    for i in x:
+        vertex_term[i] = 0.0 if _finite(x[i]) and _finite(v[i]) else 1.0
     total = 0
     for c in model.chunk_start:
         bad = 0
-        for i in range(model.chunk_start[c], model.chunk_end[c]):
-            if not (_finite(x[i]) and _finite(v[i])):
-                bad = 1
+        if chunk_sum(model, vertex_term, c) > 0.0:
+            bad = 1
         chunk_flag[c] = bad
         total += bad
     return total

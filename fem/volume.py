@@ -75,7 +75,8 @@ class VolumeProjection:
         self.vertex_weight = scalar(V)
         self.vertex_kind = ti.field(ti.i32, V)
         (self.vertex_volume, self.vertex_rest_volume, self.vertex_pinv, self.vertex_lam, self.vertex_r,
-         self.vertex_z, self.vertex_p, self.vertex_az, self.vertex_ap) = (scalar(V) for _ in range(9))
+         self.vertex_z, self.vertex_p, self.vertex_az, self.vertex_ap, self.vertex_term,
+         self.vertex_aux) = (scalar(V) for _ in range(11))
         self.vertex_y = ti.Vector.field(3, float, V)
         self.tet_grad = ti.Vector.field(3, float, (T, 4))
         (self.tet_volume, self.tet_rest_volume, self.tet_divergence, self.tet_diag, self.tet_diag_free,

@@ -16,6 +16,7 @@ same bits alone or in the arena, on any thread count. The numpy twin is :mod:`fe
 import taichi as ti
 
 from .contact_kernels import KIND_FULL, KIND_NORMAL
+from .solver_kernels import chunk_sum as _chunk_sum
 
 #: Rows whose (filtered) preconditioner falls below this fraction of the unfiltered one cannot change volume
 #: (every vertex around them is held) and are left out of the solve.
@@ -93,36 +94,36 @@ def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), p
         proj.tet_divergence[t] = divergence
         proj.tet_diag[t] = diag / 16.0
         proj.tet_diag_free[t] = diag_free / 16.0
-    for c in model.chunk_start:
-        rz = 0.0
+    for i in proj.vertex_term:
+        volume = 0.25 * _gather_scalar(model, proj.tet_volume, i)
+        rest = 0.25 * _gather_scalar(model, proj.tet_rest_volume, i)
+        diag = _gather_scalar(model, proj.tet_diag, i)
+        diag_free = _gather_scalar(model, proj.tet_diag_free, i)
+        proj.vertex_volume[i] = volume
+        proj.vertex_rest_volume[i] = rest
+        weight = proj.vertex_weight[i]
+        pinv = 0.0
+        rhs = 0.0
         aux = 0.0
-        for i in range(model.chunk_start[c], model.chunk_end[c]):
-            volume = 0.25 * _gather_scalar(model, proj.tet_volume, i)
-            rest = 0.25 * _gather_scalar(model, proj.tet_rest_volume, i)
-            diag = _gather_scalar(model, proj.tet_diag, i)
-            diag_free = _gather_scalar(model, proj.tet_diag_free, i)
-            proj.vertex_volume[i] = volume
-            proj.vertex_rest_volume[i] = rest
-            weight = proj.vertex_weight[i]
-            pinv = 0.0
-            rhs = 0.0
-            if weight > 0.0 and diag > RANK_CUTOFF * diag_free:
-                pinv = 1.0 / diag
-                target = 0.0
-                if correct_volume != 0:
-                    bound = rest * dt * recovery_rate
-                    target = ti.min(ti.max(rest - volume, -bound), bound) / dt
-                rhs = weight * (0.25 * _gather_scalar(model, proj.tet_divergence, i) - target)
-                aux += (rest / dt) ** 2 * pinv
-            proj.vertex_pinv[i] = pinv
-            proj.vertex_r[i] = rhs
-            proj.vertex_z[i] = rhs * pinv
-            proj.vertex_lam[i] = 0.0
-            proj.vertex_p[i] = 0.0
-            proj.vertex_ap[i] = 0.0
-            rz += rhs * rhs * pinv
-        proj.chunk_a[c] = rz
-        proj.chunk_b[c] = aux
+        if weight > 0.0 and diag > RANK_CUTOFF * diag_free:
+            pinv = 1.0 / diag
+            target = 0.0
+            if correct_volume != 0:
+                bound = rest * dt * recovery_rate
+                target = ti.min(ti.max(rest - volume, -bound), bound) / dt
+            rhs = weight * (0.25 * _gather_scalar(model, proj.tet_divergence, i) - target)
+            aux = (rest / dt) ** 2 * pinv
+        proj.vertex_pinv[i] = pinv
+        proj.vertex_r[i] = rhs
+        proj.vertex_z[i] = rhs * pinv
+        proj.vertex_lam[i] = 0.0
+        proj.vertex_p[i] = 0.0
+        proj.vertex_ap[i] = 0.0
+        proj.vertex_term[i] = rhs * rhs * pinv
+        proj.vertex_aux[i] = aux
+    for c in model.chunk_start:
+        proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
+        proj.chunk_b[c] = _chunk_sum(model, proj.vertex_aux, c)
     for b in proj.body_rho:
         # The tolerance applies to z . Az, set at the first iteration (iterate); here only the round-off floor.
         floor_threshold = floor * floor * _body_sum(model, proj.chunk_b, b)
@@ -156,15 +157,14 @@ def apply_z(model: ti.template(), cons: ti.template(), proj: ti.template()):
         for a in ti.static(range(4)):
             s += proj.tet_grad[t, a].dot(proj.vertex_y[idx[a]])
         proj.tet_q[t] = s
+    for i in proj.vertex_term:
+        value = 0.0
+        if proj.vertex_pinv[i] > 0.0:
+            value = 0.25 * _gather_scalar(model, proj.tet_q, i)
+        proj.vertex_az[i] = value
+        proj.vertex_term[i] = proj.vertex_z[i] * value
     for c in model.chunk_start:
-        s = 0.0
-        for i in range(model.chunk_start[c], model.chunk_end[c]):
-            value = 0.0
-            if proj.vertex_pinv[i] > 0.0:
-                value = 0.25 * _gather_scalar(model, proj.tet_q, i)
-            proj.vertex_az[i] = value
-            s += proj.vertex_z[i] * value
-        proj.chunk_a[c] = s
+        proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
 
 
 @ti.kernel
@@ -191,18 +191,19 @@ def iterate(model: ti.template(), proj: ti.template()):
             else:
                 proj.body_active[b] = 0
         proj.body_alpha[b] = beta  # holds beta until the direction update below
-    for c in model.chunk_start:
-        b = model.vertex_body[model.chunk_start[c]]  # a chunk lies inside one body
-        s = 0.0
+    for i in proj.vertex_term:
+        b = model.vertex_body[i]
+        term = 0.0
         if proj.body_active[b] != 0:
             beta = proj.body_alpha[b]
-            for i in range(model.chunk_start[c], model.chunk_end[c]):
-                p = proj.vertex_z[i] + beta * proj.vertex_p[i]
-                ap = proj.vertex_az[i] + beta * proj.vertex_ap[i]
-                proj.vertex_p[i] = p
-                proj.vertex_ap[i] = ap
-                s += ap * ap * proj.vertex_pinv[i]
-        proj.chunk_a[c] = s
+            p = proj.vertex_z[i] + beta * proj.vertex_p[i]
+            ap = proj.vertex_az[i] + beta * proj.vertex_ap[i]
+            proj.vertex_p[i] = p
+            proj.vertex_ap[i] = ap
+            term = ap * ap * proj.vertex_pinv[i]
+        proj.vertex_term[i] = term
+    for c in model.chunk_start:
+        proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
     for b in proj.body_rho:
         den = _body_sum(model, proj.chunk_a, b)
         alpha = 0.0

@@ -304,3 +304,39 @@ def test_precision_does_not_depend_on_import_order(tmp_path):
                           env={**os.environ, "PYTHONPATH": root})
     assert done.returncode == 0, done.stderr
     assert float(done.stdout.strip().splitlines()[-1]) < 1e-13
+
+
+def test_invariant_pass_matches_the_svd_pass(taichi_f64):
+    """A Model of neo-Hookean bodies only takes the SVD-free pass (P = a F + b cof F); its corner forces and
+    energies equal those of the same bodies in an arena that needs the SVD, inverted tets included."""
+    rng = np.random.default_rng(11)
+    meshes = [_jelly_mesh(rng), _jelly_mesh(rng, (2, 2, 2), (0.2, 0.2, 0.2))]
+    invariant = [(meshes[0], MATERIALS[2], 0.01, "green"), (meshes[1], MATERIALS[3], 0.0, "diagonal")]
+    model_a, solver_a = _build(invariant)
+    model_b, solver_b = _build(invariant + [(box_tet_mesh((1, 1, 1), (0.1, 0.1, 0.1)), MATERIALS[0], 0.0,
+                                             "diagonal")])
+    assert not model_a.needs_svd and model_b.needs_svd
+    x = model_a.host_rest_positions + 0.03 * rng.standard_normal(model_a.host_rest_positions.shape)
+    # Mirror one corner of tet 0 through its opposite face's centroid: that tet is inverted.
+    x[model_a.host_tets[0, 0]] = x[model_a.host_tets[0, 1:]].mean(axis=0) * 2 - x[model_a.host_tets[0, 0]]
+    state_a, control_a = model_a.state(), model_a.control()
+    state_b, control_b = model_b.state(), model_b.control()
+    state_a.set(positions=x)
+    state_b.set(positions=np.concatenate([x, model_b.host_rest_positions[model_a.vertex_count:]]))
+    T = model_a.tet_count
+    corner_a = solver_a.tet_corner_forces(state_a, control_a)
+    corner_b = solver_b.tet_corner_forces(state_b, control_b)[:T]
+    assert np.abs(corner_a).max() > 1.0
+    J = np.linalg.det(_deformation_gradients(model_a, x))
+    assert (J < 0).any(), "the test must cover inverted tets"
+    np.testing.assert_allclose(corner_a, corner_b, rtol=0, atol=1e-11 * np.abs(corner_a).max())
+    energy_a = solver_a.tet_energies(state_a, control_a)
+    energy_b = solver_b.tet_energies(state_b, control_b)[:T]
+    np.testing.assert_allclose(energy_a, energy_b, rtol=1e-11, atol=1e-14 * np.abs(energy_a).max())
+
+
+def _deformation_gradients(model, x):
+    """F = Ds Dm^-1 per tet of ``model`` at positions ``x`` (float64 numpy)."""
+    tets = model.host_tets
+    ds = np.stack([x[tets[:, k]] - x[tets[:, 0]] for k in (1, 2, 3)], axis=-1)
+    return ds @ model.host_rest_inverse
