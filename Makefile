@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+.PHONY: demo test bench bench-peers install clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,7 +28,10 @@ test: $(STAMP)
 	$(PY) -m pytest tests -q -n auto --dist loadfile  # one worker per core, each test file on one worker
 
 bench: $(STAMP)
+	$(PY) bench/floor.py
+	$(PY) bench/svd.py
 	$(PY) bench/fem_step.py
+	$(PY) bench/peers.py --only ours,numpy
 	$(PY) bench/volume_step.py
 	$(PY) bench/contact_step.py
 	$(PY) bench/crowd_frame.py
@@ -36,5 +39,11 @@ bench: $(STAMP)
 	@test -f out/demo/shot.h5 || $(MAKE) demo
 	$(PY) bench/output_overhead.py
 
+# The explicit substep against Newton and Genesis, installed from PyPI into their own venv (the bench extra).
+bench-peers:
+	@test -x .venv-bench/bin/python || $(PYTHON) -m venv .venv-bench
+	.venv-bench/bin/python -m pip install --quiet -e ".[bench]"
+	.venv-bench/bin/python bench/peers.py --sizes 10k,100k,1M
+
 clean:
-	rm -rf $(VENV) out .pytest_cache examples/.crowd-cache
+	rm -rf $(VENV) .venv-bench out .pytest_cache examples/.crowd-cache
