@@ -12,11 +12,13 @@ character (the tet edge of every asset's meshing [m]: 0.09 gives about 2,000 tet
 ten times as many), each row a separate process; both report the cost per character-tet and substep.
 
     python bench/crowd_frame.py [--sizes 1 10 100] [--edge-lengths 0.09 0.042] [--frames 2] [--precision f32]
+                                [--keep-cores-awake]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import subprocess
 import sys
@@ -87,6 +89,8 @@ def main() -> None:
     parser.add_argument("--edge", type=float, default=0.09, help=argparse.SUPPRESS)
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # a subprocess per size
     parser.add_argument("--cache", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--keep-cores-awake", action="store_true",
+                        help="run with crowd.awake.keep_cores_awake (idle-priority spinners), as crowd --keep-cores-awake")
     args = parser.parse_args()
     if args.one is not None:
         print(repr(measure(args.one, args.frames, args.precision, args.cache, args.edge)))
@@ -98,7 +102,13 @@ def main() -> None:
           f"stage columns are % of the frame")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
-    with tempfile.TemporaryDirectory() as cache:
+    awake = contextlib.nullcontext()
+    if args.keep_cores_awake:
+        sys.path.insert(0, str(ROOT))
+        from crowd.awake import keep_cores_awake
+
+        awake = keep_cores_awake()
+    with tempfile.TemporaryDirectory() as cache, awake:
         for edge, count in ((e, c) for e in args.edge_lengths for c in args.sizes):
             out = subprocess.run([sys.executable, __file__, "--one", str(count), "--frames", str(args.frames),
                                   "--precision", args.precision, "--cache", cache, "--edge", str(edge)], cwd=ROOT,

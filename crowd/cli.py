@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="crowd", description="Crowd and secondary-motion simulator (tet FEM).")
     parser.add_argument("--debug", action="store_true", help="show tracebacks for errors")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors on stderr")
+    parser.add_argument("--keep-cores-awake", action="store_true",
+                        help="spin the idle cores at idle priority while the command runs: on virtual machines whose "
+                             "idle vCPUs halt, small shots run up to 3x faster; large ones slower (crowd/awake.py)")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="run the built-in demo shot (a jelly figure dropped on the ground)",
                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -414,6 +417,11 @@ def main(argv: list[str] | None = None) -> int:
                     "validate": _validate, "check": _check, "layout": _layout, "info": _info}
         for module in _command_modules():
             commands.update(module.COMMANDS)
+        if args.keep_cores_awake:
+            from .awake import keep_cores_awake
+
+            with keep_cores_awake():
+                return commands[args.command](args)
         return commands[args.command](args)
     except USER_ERRORS as exc:
         if args.debug:
