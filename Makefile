@@ -25,7 +25,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) tests/data/fetch.py  # real meshes from Debian's registry into .data/ (never fails)
-	$(PY) -m pytest tests -q -n auto --dist loadfile  # one worker per core, each test file on one worker
+	$(PY) -m pytest tests -q -n auto --dist loadfile --no-loadscope-reorder  # one worker per core, each test
+	# file on one worker, in collection order (tests/conftest.py puts the minutes-long files first; xdist's
+	# default order, most tests first, left the one-test ten-second shot of 222 s to the end of the run)
 
 bench: $(STAMP)
 	$(PY) bench/floor.py
