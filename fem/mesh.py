@@ -52,8 +52,9 @@ def _edge_matrices_from_corners(corners: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray((corners[:, 1:, :] - corners[:, :1, :]).transpose(0, 2, 1))
 
 
-def _determinants(edge_matrices: np.ndarray) -> np.ndarray:
-    # Explicit triple product: no LU pivoting, so the value depends only on the corner coordinates.
+def determinants(edge_matrices: np.ndarray) -> np.ndarray:
+    """det of each 3x3 matrix, shape (n, 3, 3) -> (n,), as the explicit triple product of its columns: no LU
+    pivoting, so the value depends only on the entries (and it is 3x cheaper than ``np.linalg.det``)."""
     e1, e2, e3 = edge_matrices[:, :, 0], edge_matrices[:, :, 1], edge_matrices[:, :, 2]
     return np.einsum("ij,ij->i", e1, np.cross(e2, e3))
 
@@ -83,7 +84,7 @@ def tet_edge_matrices(vertices, tets) -> np.ndarray:
 
 def tet_signed_volumes(vertices, tets) -> np.ndarray:
     """Signed volumes det(Dm) / 6 [m^3], shape (tet_count,); negative for inverted tets."""
-    return _determinants(tet_edge_matrices(vertices, tets)) / 6.0
+    return determinants(tet_edge_matrices(vertices, tets)) / 6.0
 
 
 def boundary_faces(tets) -> np.ndarray:
@@ -114,7 +115,7 @@ def tet_min_altitudes(vertices, tets) -> np.ndarray:
     vertices = _vertices_array(vertices, "")
     tets = _tets_array(tets, len(vertices), "")
     corners = _corners(vertices, tets)
-    volumes = np.abs(_determinants(_edge_matrices_from_corners(corners))) / 6.0
+    volumes = np.abs(determinants(_edge_matrices_from_corners(corners))) / 6.0
     largest_area = _face_areas(corners).max(axis=1, initial=0.0)
     return np.divide(3.0 * volumes, largest_area, out=np.zeros_like(volumes), where=largest_area > 0.0)
 
@@ -128,7 +129,7 @@ def tet_quality(vertices, tets) -> np.ndarray:
     tets = _tets_array(tets, len(vertices), "")
     corners = _corners(vertices, tets)
     edges = _edge_matrices_from_corners(corners)
-    det = _determinants(edges)
+    det = determinants(edges)
     a, b, c = edges[:, :, 0], edges[:, :, 1], edges[:, :, 2]
     # Circumcentre offset from x0 is w / (2 det) with this w, so r_circ = |w| / (2 |det|); with
     # r_in = 3 |V| / area_sum and V = det / 6 the ratio 3 r_in / r_circ becomes 3 det^2 / (area_sum |w|).
@@ -166,7 +167,7 @@ def lumped_vertex_masses(vertices, tets, density) -> np.ndarray:
     """
     vertices = _vertices_array(vertices, "")
     tets = _tets_array(tets, len(vertices), "")
-    volumes = _determinants(_edge_matrices_from_corners(_corners(vertices, tets))) / 6.0
+    volumes = determinants(_edge_matrices_from_corners(_corners(vertices, tets))) / 6.0
     return _lumped_masses(tets, volumes, len(vertices), density)
 
 
@@ -231,7 +232,7 @@ class TetMesh:
         if bad.size:
             raise ValueError(f"{where}tets[{int(bad[0])}] = {tets[bad[0]].tolist()} repeats a vertex, "
                              f"expected 4 distinct indices")
-        det = _determinants(_edge_matrices_from_corners(_corners(vertices, tets)))
+        det = determinants(_edge_matrices_from_corners(_corners(vertices, tets)))
         diagonal = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
         threshold = DEGENERATE_TOLERANCE * diagonal ** 3
         bad = np.flatnonzero(np.abs(det) <= threshold)
@@ -271,7 +272,7 @@ class TetMesh:
     @functools.cached_property
     def rest_volumes(self) -> np.ndarray:
         """Rest volumes [m^3], shape (tet_count,), all positive."""
-        return _frozen(_determinants(self.rest_edge_matrices) / 6.0)
+        return _frozen(determinants(self.rest_edge_matrices) / 6.0)
 
     @functools.cached_property
     def total_volume(self) -> float:

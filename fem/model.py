@@ -18,7 +18,7 @@ import taichi as ti
 from . import backend
 from . import force_kernels as fk
 from .materials import Material
-from .mesh import TetMesh
+from .mesh import TetMesh, determinants
 from .paint import tet_material_arrays
 
 #: Vertices per reduction chunk. Chunks never straddle bodies, so per-body sums do not depend on where a
@@ -352,7 +352,7 @@ class Control:
         if values.shape != (self.model.tet_count, 3, 3) or not np.isfinite(values).all():
             raise ValueError(f"Control.set_rest_stretch_inverse: expected finite (tet_count, 3, 3) = "
                              f"({self.model.tet_count}, 3, 3), got {values.shape}")
-        if (np.linalg.det(values) <= 0).any():
+        if (determinants(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
         self.tet_rest_stretch_inverse.from_numpy(backend.to_real(values))
         fk.tet_constants(self.model, self)

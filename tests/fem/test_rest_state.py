@@ -110,3 +110,34 @@ def test_blending_a_rest_stretch_equals_painting_its_weight():
     full, _ = rest_stretch_inverse(MESH, pose)
     painted, _ = rest_stretch_inverse(MESH, pose, weight=weight)
     np.testing.assert_allclose(blend_rest_stretch(full, weight), painted, rtol=0, atol=1e-12)
+
+
+def test_control_keeps_the_per_tet_constants_of_its_rest_stretch(taichi_f64):
+    """Setting Fp^-1 updates B = Dm^-1 Fp^-1, V0 det Fp and the damping coefficients (numpy float64
+    reference); a reflected or non-finite Fp^-1 is refused and leaves the Control as it was."""
+    from fem.model import ModelBuilder
+
+    material = HardeningCorotated(youngs_modulus=1e5, poisson_ratio=0.3)
+    builder = ModelBuilder()
+    builder.add_body(MESH, material, damping=0.01, damping_model="green")
+    model = builder.finalize()
+    control = model.control()
+    fp_inv, _ = rest_stretch_inverse(MESH, _pose(MESH.vertices), log_clamp=np.log(2.0))
+    control.set_rest_stretch_inverse(fp_inv)
+    volume = MESH.rest_volumes / np.linalg.det(fp_inv)
+    np.testing.assert_allclose(control.tet_shape.to_numpy(), MESH.rest_inverse @ fp_inv, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(control.tet_volume.to_numpy(), volume, rtol=1e-13)
+    mu, lam = material.mu, material.lam
+    np.testing.assert_allclose(control.tet_damping_coefficients.to_numpy(),
+                               np.column_stack([2 * 0.01 * mu * volume, 0.01 * lam * volume]), rtol=1e-13)
+    before = control.tet_shape.to_numpy()
+    bad = fp_inv.copy()
+    bad[3] = np.diag([1.0, 1.0, -1.0])
+    with pytest.raises(ValueError, match="positive determinant"):
+        control.set_rest_stretch_inverse(bad)
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        control.set_rest_stretch_inverse(bad)
+    np.testing.assert_array_equal(control.tet_shape.to_numpy(), before)
+    control.reset()
+    np.testing.assert_allclose(control.tet_shape.to_numpy(), MESH.rest_inverse, rtol=1e-15)
