@@ -84,13 +84,17 @@ def _crowd_mpi(ranks, *args, **kwargs):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kwargs)
 
 
-@pytest.fixture(scope="module")
-def scene_file(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("mpi")
+def write_scene(folder):
+    """The blob library and SCENE (frames 1..FRAME_END) in ``folder``; returns the scene file."""
     write_blob_library(folder / "blob")
     path = folder / "scene.toml"
     path.write_text(SCENE.format(frame_end=FRAME_END, cache=folder / "cache", asset=folder / "blob"))
     return path
+
+
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory):
+    return write_scene(tmp_path_factory.mktemp("mpi"))
 
 
 @pytest.fixture(scope="module")

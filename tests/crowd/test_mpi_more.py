@@ -11,19 +11,14 @@ import pytest
 
 from crowd.shot_cache import read_shot_cache
 
-from .shot_assets import write_blob_library
-from .test_mpi import FRAME_END, SCENE, _assert_same, _crowd_mpi, _mpiexec
+from .test_mpi import _assert_same, _crowd_mpi, _mpiexec, write_scene
 
 pytestmark = pytest.mark.mpi
 
 
 @pytest.fixture(scope="module")
 def scene_file(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("mpi_more")
-    write_blob_library(folder / "blob")
-    path = folder / "scene.toml"
-    path.write_text(SCENE.format(frame_end=FRAME_END, cache=folder / "cache", asset=folder / "blob"))
-    return path
+    return write_scene(tmp_path_factory.mktemp("mpi_more"))
 
 
 def test_a_failing_rank_stops_every_rank_and_names_the_character(scene_file):
