@@ -9,10 +9,12 @@ import taichi as ti
 @ti.kernel
 def body_bounds(model: ti.template(), x: ti.template(), bounds: ti.template()):
     """bounds[b, 0] = lower, bounds[b, 1] = upper corner [m] of body b's vertices."""
+    ti.loop_config(serialize=model.serial_sums)
     for b in range(bounds.shape[0]):
         bounds[b, 0] = ti.Vector([1e30, 1e30, 1e30], dt=float)
         bounds[b, 1] = ti.Vector([-1e30, -1e30, -1e30], dt=float)
-    for i in x:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         b = model.vertex_body[i]
         for d in ti.static(range(3)):
             ti.atomic_min(bounds[b, 0][d], x[i][d])

@@ -159,12 +159,13 @@ def _mark(cons: ti.template(), i, x, w, dt, prm: ti.template(), shape: ti.i32, p
 
 
 @ti.kernel
-def analytic_detect(cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, shape: ti.i32,
+def analytic_detect(model: ti.template(), cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, shape: ti.i32,
                     prm: ti.types.ndarray()) -> ti.i32:
     R = _rotation(prm)
     c = _vec(prm, 9)
     count = 0
-    for i in w:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if cons.kind[i] == KIND_FREE:
             p = x[i] + dt * w[i]
             phi, n_local = analytic_sdf(shape, prm, R.transpose() @ (p - c))
@@ -175,13 +176,14 @@ def analytic_detect(cons: ti.template(), x: ti.template(), w: ti.template(), dt:
 
 
 @ti.kernel
-def mesh_detect(cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, tri: ti.template(),
+def mesh_detect(model: ti.template(), cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, tri: ti.template(),
                 prm: ti.types.ndarray()) -> ti.i32:
     R = _rotation(prm)
     c = _vec(prm, 9)
     lower, upper = _vec(prm, 26), _vec(prm, 29)
     count = 0
-    for i in w:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if cons.kind[i] == KIND_FREE:
             p = x[i] + dt * w[i]
             pl = R.transpose() @ (p - c)

@@ -107,11 +107,11 @@ class Collider:
 
         # In the kernel precision, so float32 runs do not narrow float64 parameters inside the kernel.
         prm = backend.to_real(self._parameters(self.time + dt, self.time + 0.5 * dt))
-        self.contact_count = int(self._detect(kk, constraints, x, w, float(dt), prm))
+        self.contact_count = int(self._detect(kk, model, constraints, x, w, float(dt), prm))
         return self.contact_count
 
-    def _detect(self, kk, constraints, x, w, dt, prm) -> int:
-        return kk.analytic_detect(constraints, x, w, dt, self.shape_id, prm)
+    def _detect(self, kk, model, constraints, x, w, dt, prm) -> int:
+        return kk.analytic_detect(model, constraints, x, w, dt, self.shape_id, prm)
 
     # -- queries -------------------------------------------------------------------------------------------
 
@@ -267,8 +267,8 @@ class ColliderMesh(Collider):
         prm[29:32] = self.vertices.max(axis=0) + pad
         return prm
 
-    def _detect(self, kk, constraints, x, w, dt, prm) -> int:
-        return kk.mesh_detect(constraints, x, w, dt, self._field(), prm)
+    def _detect(self, kk, model, constraints, x, w, dt, prm) -> int:
+        return kk.mesh_detect(model, constraints, x, w, dt, self._field(), prm)
 
     def _query(self, kk, prm, points, out) -> None:
         kk.mesh_query(self._field(), prm, points, out)

@@ -120,3 +120,60 @@ def config() -> BackendConfig:
     if _config is None:
         raise RuntimeError("fem.backend.init() must be called before building a Model")
     return _config
+
+
+# -- serial or parallel loops ---------------------------------------------------------------------------------
+
+#: Measured cost of handing one parallel loop to Taichi's CPU worker threads [s] (None until measured).
+_handoff: float | None = None
+
+
+
+def handoff_seconds() -> float:
+    """What one parallel loop costs on the CPU beyond its work [s]: waking Taichi's worker threads and
+    waiting for them (a serial loop runs on the calling thread). Measured once per process, from the
+    medians of 25 launches of a two-loop kernel over two elements, parallel against serial.
+
+    On a virtual machine whose idle vCPUs halt at once this is 60-80 us (docs/performance.md), tens of
+    times a small loop's work; on bare metal a few microseconds. 0.0 on CUDA, where nothing runs serially.
+    """
+    global _handoff
+    if _handoff is None:
+        if config().arch != "cpu":
+            _handoff = 0.0
+        else:
+            import time
+
+            from .handoff_kernels import probe_parallel, probe_serial
+
+            probe = ti.field(float, 2)
+            timings = {probe_parallel: [], probe_serial: []}
+            for kernel in timings:
+                kernel(probe)  # compile
+            for _ in range(25):
+                for kernel, times in timings.items():
+                    started = time.perf_counter()
+                    kernel(probe)
+                    times.append(time.perf_counter() - started)
+            median = {k: float(np.median(v)) for k, v in timings.items()}
+            _handoff = max(0.0, (median[probe_parallel] - median[probe_serial]) / 2.0)
+    return _handoff
+
+
+def serial_loop(element_count: int, seconds_per_element: float) -> bool:
+    """Whether a loop over ``element_count`` elements of about ``seconds_per_element`` [s] of work each runs
+    faster serially on the calling thread than split over the worker threads, on the active backend.
+
+    With p threads a parallel loop costs about handoff + W / p for the work W of a serial one, so serial
+    wins where W (1 - 1/p) < handoff; always with one thread, never on CUDA. Serial and parallel loops
+    give the same bits (no loop of the step depends on the order of its iterations), so this only chooses
+    speed.
+    """
+    cfg = config()
+    if cfg.arch != "cpu":
+        return False
+    threads = cfg.threads or os.cpu_count() or 1
+    if threads == 1:
+        return True
+    work = element_count * seconds_per_element
+    return work * (1.0 - 1.0 / threads) < handoff_seconds()

@@ -32,8 +32,9 @@ def project(cons: ti.template(), i, r):
 
 
 @ti.kernel
-def load_pins(control: ti.template(), cons: ti.template()):
-    for i in cons.kind:
+def load_pins(model: ti.template(), control: ti.template(), cons: ti.template()):
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         kind = KIND_FREE
         if control.vertex_pinned[i] != 0:
             kind = KIND_FULL
@@ -44,9 +45,10 @@ def load_pins(control: ti.template(), cons: ti.template()):
 
 
 @ti.kernel
-def count_contacts(cons: ti.template()) -> ti.i32:
+def count_contacts(model: ti.template(), cons: ti.template()) -> ti.i32:
     total = 0
-    for i in cons.kind:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL:
             total += 1
     return total
@@ -56,7 +58,8 @@ def count_contacts(cons: ti.template()) -> ti.i32:
 def contact_impulses(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template()):
     """impulse = n . (A w - rhs) / m [m/s] for normal-constrained vertices: the constraint supplies the
     momentum c with A w = rhs + c, so n . c > 0 when the surface pushes the vertex out."""
-    for i in cons.kind:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL:
             cons.impulse[i] = cons.normal[i].dot(applied[i] - rhs[i]) / model.vertex_mass[i]
 
@@ -69,10 +72,11 @@ def _tangential(cons: ti.template(), i, v):
 
 
 @ti.kernel
-def friction_position(cons: ti.template(), w: ti.template()) -> ti.i32:
+def friction_position(model: ti.template(), cons: ti.template(), w: ti.template()) -> ti.i32:
     """Coulomb friction on v^{n+1/2}; sticking vertices become fully constrained. Returns their count."""
     sticking = 0
-    for i in cons.kind:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL:
             vt = _tangential(cons, i, w[i])
             speed = vt.norm()
@@ -90,12 +94,13 @@ def friction_position(cons: ti.template(), w: ti.template()) -> ti.i32:
 
 
 @ti.kernel
-def velocity_constraints(control: ti.template(), cons: ti.template()):
+def velocity_constraints(model: ti.template(), control: ti.template(), cons: ti.template()):
     """Constraints of the velocity update from the contacts of the position update.
 
     A sticking vertex ends the step at the surface velocity; a sliding one at the surface's normal velocity.
     """
-    for i in cons.kind:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if control.vertex_pinned[i] == 0 and cons.contact[i] != 0:
             target = cons.surface_velocity[i]
             if cons.contact[i] == 2:
@@ -108,9 +113,10 @@ def velocity_constraints(control: ti.template(), cons: ti.template()):
 
 
 @ti.kernel
-def friction_velocity(control: ti.template(), cons: ti.template(), v: ti.template()):
+def friction_velocity(model: ti.template(), control: ti.template(), cons: ti.template(), v: ti.template()):
     """Kinetic or static friction on v^{n+1} of the sliding vertices, from the velocity update's impulse."""
-    for i in cons.kind:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         if control.vertex_pinned[i] == 0 and cons.kind[i] == KIND_NORMAL:
             vt = _tangential(cons, i, v[i])
             speed = vt.norm()

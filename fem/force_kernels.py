@@ -62,7 +62,8 @@ def tet_constants(model: ti.template(), control: ti.template()):
     """The Control's per-tet constants from its rest stretch Fp^-1: ``tet_shape`` B = Dm^-1 Fp^-1 (3, 3),
     ``tet_volume`` V0' = V0 det Fp [m^3] and ``tet_damping_coefficients`` (2 k_R mu V0', k_R lam V0') [N s/m^2 m^3],
     zero where a tet has no damping."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         fp_inverse = control.tet_rest_stretch_inverse[t]
         volume = model.tet_rest_volume[t] / fp_inverse.determinant()
         control.tet_shape[t] = model.tet_rest_inverse[t] @ fp_inverse
@@ -127,7 +128,8 @@ def _invariant_energy(model: ti.template(), control: ti.template(), x: ti.templa
 def elastic_tet_forces_invariant(model: ti.template(), control: ti.template(), x: ti.template(),
                                  tet_force: ti.template()):
     """Elastic corner forces at positions ``x`` of the tets that need no SVD: P = a F + b cof(F)."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         if model.tet_needs_svd[t] == 0:
             _invariant_corner_forces(model, control, x, tet_force, t)
 
@@ -135,7 +137,8 @@ def elastic_tet_forces_invariant(model: ti.template(), control: ti.template(), x
 @ti.kernel
 def tet_energies_invariant(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
     """Elastic energy [J] at positions ``x`` of the tets that need no SVD, from I_C and J."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         if model.tet_needs_svd[t] == 0:
             out[t] = _invariant_energy(model, control, x, t)
 
@@ -154,7 +157,8 @@ def elastic_tet_forces_scalar(model: ti.template(), control: ti.template(), x: t
                               tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """SVD (``ti.svd``, one tet per loop item) and elastic corner forces of every tet at positions ``x``; keeps
     U, V where diagonal damping needs them; the tets that need no SVD take the invariant form."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         if model.tet_needs_svd[t] != 0:
             B = _shape_matrix(model, control, t)
             F = _edge_matrix(x, model.tet_indices[t]) @ B
@@ -169,7 +173,8 @@ def elastic_tet_forces_scalar(model: ti.template(), control: ti.template(), x: t
 def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.template(),
                           svd: ti.types.ndarray(ndim=2)):
     """F = Ds B of every tet at positions ``x`` into rows 0-8 of the lane scratch ``svd``."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
         for i, j in ti.static(ti.ndrange(3, 3)):
             svd[sv.ROW_U + 3 * i + j, t] = F[i, j]
@@ -179,7 +184,8 @@ def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.te
 def elastic_tet_forces_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                                 tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """Elastic corner forces of the tets that need the SVD, from the U, sigma, V of the lane scratch ``svd``."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         if model.tet_needs_svd[t] != 0:
             U, sigma, V = _svd_read(svd, t)
             _elastic_corner_forces(model, control, t, _shape_matrix(model, control, t), U, sigma, V, tet_u,
@@ -218,7 +224,7 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
 
 
 @ti.func
-def _damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
+def damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
                            tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template(), t):
     """Corner forces of tet t's damping stress for velocities ``w``: with c = (2 beta V0', alpha V0'),
     G = -(c0 e + c1 tr(e) I) in the damping model's frame, mapped back and times B^T."""
@@ -250,25 +256,16 @@ def damping_tet_forces(model: ti.template(), control: ti.template(), x: ti.templ
                        tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """Corner forces D(x) w of the damping stress for velocities ``w`` at positions ``x``; U, V frozen
     from the last :func:`elastic_tet_forces` call at the same ``x``."""
-    for t in model.tet_indices:
-        _damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
-
-
-@ti.kernel
-def damping_tet_forces_of_active(model: ti.template(), control: ti.template(), x: ti.template(),
-                                 w: ti.template(), tet_u: ti.template(), tet_v: ti.template(),
-                                 tet_force: ti.template(), body_active: ti.template()):
-    """:func:`damping_tet_forces` for the tets of bodies with ``body_active[b] != 0`` only (the damping CG's
-    product: a converged body's search direction no longer moves, so its corner forces are not read)."""
-    for t in model.tet_indices:
-        if body_active[model.tet_body[t]] != 0:
-            _damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
+        damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
 
 
 @ti.kernel
 def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti.template()):
     """out[i] = sum of the corner forces of vertex i, in the Model's fixed incidence order."""
-    for i in out:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         total = ti.Vector([0.0, 0.0, 0.0])
         for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_entries[e]
@@ -284,7 +281,8 @@ def _tet_energy(model: ti.template(), control: ti.template(), t, sigma):
 @ti.kernel
 def tet_energies_scalar(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
     """Elastic energy of every tet [J] at positions ``x`` (``ti.svd``)."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         if model.tet_needs_svd[t] != 0:
             F = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
             _, S, _ = ti.svd(F, backend.real)
@@ -297,7 +295,8 @@ def tet_energies_scalar(model: ti.template(), control: ti.template(), x: ti.temp
 def tet_energies_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                           out: ti.template()):
     """Elastic energy [J] of the tets that need the SVD, from the sigma of the lane scratch ``svd``."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         if model.tet_needs_svd[t] != 0:
             sigma = ti.Vector([svd[sv.ROW_SIGMA + i, t] for i in ti.static(range(3))])
             out[t] = _tet_energy(model, control, t, sigma)
@@ -322,7 +321,8 @@ def tet_energies(model, control, x, out) -> None:
 def max_strain_rate(model: ti.template(), control: ti.template(), v: ti.template()) -> float:
     """max over tets of max |F_dot_ij| [1/s] (an exact max, so order-independent)."""
     result = 0.0
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         f_dot = _edge_matrix(v, model.tet_indices[t]) @ _shape_matrix(model, control, t)
         m = 0.0
         for a, b in ti.static(ti.ndrange(3, 3)):

@@ -17,6 +17,7 @@ import taichi as ti
 
 from . import backend
 from . import force_kernels as fk
+from . import transfer_kernels as tk
 from .materials import Material
 from .mesh import TetMesh, determinants
 from .paint import tet_material_arrays
@@ -26,6 +27,16 @@ from .paint import tet_material_arrays
 REDUCTION_CHUNK = 256
 
 DAMPING_MODELS = {"diagonal": 0, "green": 1}
+
+#: Work per element of the heaviest loops of a substep [s], on one thread of the 2-vCPU machine of
+#: docs/performance.md: a tet loop (the damping product), a vertex loop (a gather of the corner forces plus
+#: vector updates) and a reduction (one add per vertex). :func:`fem.backend.serial_loop` weighs them against
+#: the cost of handing a loop to the worker threads.
+TET_LOOP_SECONDS = 70e-9
+VERTEX_LOOP_SECONDS = 20e-9
+SUM_LOOP_SECONDS = 1e-9
+
+LOOPS = ("auto", "serial", "parallel")
 
 
 @dataclass(frozen=True)
@@ -92,11 +103,12 @@ class ModelBuilder:
         self._bodies.append((mesh, material, name, float(damping), damping_model, positions, arrays, painted))
         return len(self._bodies) - 1
 
-    def finalize(self) -> "Model":
+    def finalize(self, *, loops: str = "auto") -> "Model":
+        """The arena of the bodies added so far; ``loops`` as for :class:`Model`."""
         if not self._bodies:
             raise ValueError("ModelBuilder.finalize: no bodies were added")
         backend.config()  # raises a clear error when taichi is not initialised
-        return Model(self._bodies)
+        return Model(self._bodies, loops=loops)
 
 
 def _chunk_table(body_vertex_start: np.ndarray, body_vertex_count: np.ndarray):
@@ -115,9 +127,18 @@ class Model:
     """Static per-vertex and per-tet data of all bodies (read-only after construction).
 
     Host copies (numpy) of everything are kept as ``host_*`` attributes for tests and output.
+
+    loops: how the kernels run their loops over this arena's tets, vertices and reductions. "auto" (the
+    default) runs a class of loops serially on the calling thread where that is faster than handing it to
+    the worker threads (:func:`fem.backend.serial_loop`: small arenas on the CPU, every loop with one
+    thread, never on CUDA); "serial" and "parallel" force one way for all. Both give the same bits. The
+    choice is fixed here, because the kernels are compiled for it: ``serial_tets``, ``serial_vertices``
+    and ``serial_sums`` (bool).
     """
 
-    def __init__(self, bodies):
+    def __init__(self, bodies, *, loops: str = "auto"):
+        if loops not in LOOPS:
+            raise ValueError(f"Model loops: expected one of {', '.join(LOOPS)}, got {loops!r}")
         rows, verts, tets, rest_inv, volumes, masses, kinds, params, lame, damp, damp_model = \
             [], [], [], [], [], [], [], [], [], [], []
         tet_cfl = []
@@ -179,6 +200,13 @@ class Model:
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
         self.host_chunk_start = chunk_start
+        self.loops = loops
+        if loops == "auto":
+            self.serial_tets = backend.serial_loop(self.tet_count, TET_LOOP_SECONDS)
+            self.serial_vertices = backend.serial_loop(self.vertex_count, VERTEX_LOOP_SECONDS)
+            self.serial_sums = backend.serial_loop(self.vertex_count, SUM_LOOP_SECONDS)
+        else:
+            self.serial_tets = self.serial_vertices = self.serial_sums = loops == "serial"
 
         V, T, B, C = self.vertex_count, self.tet_count, self.body_count, self.chunk_count
         self.vertex_mass = ti.field(float, V)
@@ -238,7 +266,7 @@ class Model:
 
     def state(self) -> "State":
         """A new State at the bodies' initial positions, at rest."""
-        s = State(self.vertex_count)
+        s = State(self.vertex_count, serial=self.serial_vertices)
         s.x.from_numpy(backend.to_real(self.host_rest_positions))
         s.v.fill(0.0)
         return s
@@ -249,18 +277,27 @@ class Model:
 
 @ti.data_oriented
 class State:
-    """Positions ``x`` [m] and velocities ``v`` [m/s] of every arena vertex, shape (vertex_count, 3)."""
+    """Positions ``x`` [m] and velocities ``v`` [m/s] of every arena vertex, shape (vertex_count, 3).
 
-    def __init__(self, vertex_count: int):
+    serial: copy to and from numpy on the calling thread (its Model's ``serial_vertices``; the same values).
+    """
+
+    def __init__(self, vertex_count: int, *, serial: bool = False):
         self.vertex_count = vertex_count
+        self.serial = bool(serial)
         self.x = ti.Vector.field(3, float, vertex_count)
         self.v = ti.Vector.field(3, float, vertex_count)
 
     def positions(self) -> np.ndarray:
-        return self.x.to_numpy().astype(np.float64)
+        return self._download(self.x)
 
     def velocities(self) -> np.ndarray:
-        return self.v.to_numpy().astype(np.float64)
+        return self._download(self.v)
+
+    def _download(self, field) -> np.ndarray:
+        out = np.empty((self.vertex_count, 3), np.float64 if backend.real == ti.f64 else np.float32)
+        tk.download_vectors(field, out, self.serial)
+        return out.astype(np.float64, copy=False)
 
     def set(self, *, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> None:
         """Overwrite positions [m] and/or velocities [m/s], each shape (vertex_count, 3)."""
@@ -271,11 +308,11 @@ class State:
             if value.shape != (self.vertex_count, 3) or not np.isfinite(value).all():
                 raise ValueError(f"State.set: {label}: expected finite values of shape "
                                  f"({self.vertex_count}, 3), got shape {value.shape}")
-            field.from_numpy(backend.to_real(value))
+            tk.upload_vectors(backend.to_real(value), field, self.serial)
 
     def copy_from(self, other: "State") -> None:
-        self.x.copy_from(other.x)
-        self.v.copy_from(other.v)
+        tk.copy_vectors(other.x, self.x, self.serial)
+        tk.copy_vectors(other.v, self.v, self.serial)
 
 
 @ti.data_oriented
@@ -354,7 +391,7 @@ class Control:
                              f"({self.model.tet_count}, 3, 3), got {values.shape}")
         if (determinants(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
-        self.tet_rest_stretch_inverse.from_numpy(backend.to_real(values))
+        tk.upload_matrices(backend.to_real(values), self.tet_rest_stretch_inverse, self.model.serial_tets)
         fk.tet_constants(self.model, self)
 
     def set_targets(self, *, positions=None, velocities=None, stiffness=None, damping=None) -> None:
@@ -369,7 +406,7 @@ class Control:
             if value.shape != shape or not np.isfinite(value).all():
                 raise ValueError(f"Control.set_targets: {label}: expected finite values of shape {shape}, "
                                  f"got shape {value.shape}")
-            field.from_numpy(backend.to_real(value))
+            tk.upload_vectors(backend.to_real(value), field, self.model.serial_vertices)
         for label, value, field in (("stiffness", stiffness, self.vertex_target_stiffness),
                                     ("damping", damping, self.vertex_target_damping)):
             if value is None:

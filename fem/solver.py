@@ -36,6 +36,7 @@ from . import backend
 from . import contact_kernels as ck
 from . import force_kernels as fk
 from . import solver_kernels as sk
+from . import transfer_kernels as tk
 from .model import Control, Model, State
 
 
@@ -60,6 +61,34 @@ class VertexConstraints:
         self.surface_velocity = ti.Vector.field(3, float, vertex_count)
         self.impulse = ti.field(float, vertex_count)
         self.contact = ti.field(ti.i32, vertex_count)
+
+
+@ti.data_oriented
+class DampingScratch:
+    """The damping solves' scratch (solver-owned; :mod:`fem.solver_kernels`), one object so a CG iteration
+    is one launch with few arguments.
+
+    Per tet: ``tet_u``, ``tet_v`` (tet_count, 3, 3), the SVD frames of diagonal damping; ``tet_force``
+    (tet_count, 4, 3) [N], corner forces. Per vertex (vertex_count, 3): ``rhs``, the solution ``w`` [m/s],
+    the residual ``r``, ``z`` = M^-1 r, the direction ``p`` and ``ap`` = A p; ``vertex_term``,
+    ``vertex_aux`` (vertex_count,), the terms of the fixed-order sums. Per chunk: ``chunk``, ``chunk_aux``.
+    Per body: ``body_rz``, ``body_threshold``, ``body_alpha``, ``body_active``.
+    """
+
+    def __init__(self, vertex_count: int, tet_count: int, body_count: int, chunk_count: int):
+        V, T, B, C = vertex_count, tet_count, body_count, chunk_count
+        self.tet_u = ti.Matrix.field(3, 3, float, T)
+        self.tet_v = ti.Matrix.field(3, 3, float, T)
+        self.tet_force = ti.Vector.field(3, float, (T, 4))
+        self.rhs, self.w, self.r, self.z, self.p, self.ap = (ti.Vector.field(3, float, V) for _ in range(6))
+        self.vertex_term = ti.field(float, V)
+        self.vertex_aux = ti.field(float, V)
+        self.chunk = ti.field(float, C)
+        self.chunk_aux = ti.field(float, C)
+        self.body_rz = ti.field(float, B)
+        self.body_threshold = ti.field(float, B)
+        self.body_alpha = ti.field(float, B)
+        self.body_active = ti.field(ti.i32, B)
 
 
 class Solver:
@@ -99,22 +128,14 @@ class Solver:
         #: CG iterations of the last position and velocity solves (max over bodies).
         self.last_cg_iterations = (0, 0)
         V, T, B, C = model.vertex_count, model.tet_count, model.body_count, model.chunk_count
-        vec = lambda: ti.Vector.field(3, float, V)  # noqa: E731 - a local allocation shorthand
-        self._tet_u = ti.Matrix.field(3, 3, float, T)
-        self._tet_v = ti.Matrix.field(3, 3, float, T)
-        self._tet_force = ti.Vector.field(3, float, (T, 4))
-        self._tet_energy = ti.field(float, T)
-        self._force, self._rhs, self._w, self._r, self._z, self._p, self._ap = (vec() for _ in range(7))
-        self._x_new = vec()
-        self._vertex_term = ti.field(float, V)
-        self._vertex_aux = ti.field(float, V)
-        self._chunk = ti.field(float, C)
-        self._chunk_aux = ti.field(float, C)
+        cg = self._cg = DampingScratch(V, T, B, C)
+        self._tet_u, self._tet_v, self._tet_force = cg.tet_u, cg.tet_v, cg.tet_force
+        self._rhs, self._w, self._r, self._z, self._p, self._ap = cg.rhs, cg.w, cg.r, cg.z, cg.p, cg.ap
+        self._vertex_term = cg.vertex_term
         self._chunk_flag = ti.field(ti.i32, C)
-        self._body_rz = ti.field(float, B)
-        self._body_threshold = ti.field(float, B)
-        self._body_alpha = ti.field(float, B)
-        self._body_active = ti.field(ti.i32, B)
+        self._tet_energy = ti.field(float, T)
+        self._force = ti.Vector.field(3, float, V)
+        self._x_new = ti.Vector.field(3, float, V)
         self._constraints = VertexConstraints(V)
         #: Vertices in contact during the last substep.
         self.contact_count = 0
@@ -140,7 +161,7 @@ class Solver:
         m, h = self.model, 0.5 * dt
         g = tuple(float(c) for c in self.gravity)
         cons = self._constraints
-        ck.load_pins(control, cons)
+        ck.load_pins(m, control, cons)
         # Position update at x^n; contacts found on the predicted positions enter the damping solve as
         # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x)
@@ -155,7 +176,7 @@ class Solver:
         for collider in colliders:
             collider.detect(m, cons, state_in.x, self._w, dt)
         if colliders:
-            contacts = ck.count_contacts(cons)
+            contacts = ck.count_contacts(m, cons)
         # The contact branches re-solve every body of the arena, so whether they run must not depend on
         # which bodies share the arena: arenas stepping together (MPI ranks) agree through self.agree.
         in_contact = self.agree(contacts > 0)
@@ -163,35 +184,35 @@ class Solver:
             it_pos += self._solve_damping(control, state_in.x, self._w, h)
             self._apply(control, state_in.x, self._w, h, self._ap, filtered=False)
             ck.contact_impulses(m, cons, self._rhs, self._ap)
-            if self.agree(bool(ck.friction_position(cons, self._w))):
+            if self.agree(bool(ck.friction_position(m, cons, self._w))):
                 it_pos += self._solve_damping(control, state_in.x, self._w, h)
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
             it_vol_pos = self.volume.project(control, cons, state_in.x, self._w, dt, correct_volume=True)
-        sk.advance_positions(state_in.x, self._w, dt, self._x_new)
+        sk.advance_positions(m, state_in.x, self._w, dt, self._x_new)
         # Velocity update at x^{n+1}: a second half kick from v^{n+1/2}, with the damping of the whole step
         # trapezoidal (the D (v^n - v^{n+1/2}) term of the right-hand side).
         x1 = self._x_new
         self._elastic(control, x1)
-        sk.difference(state_in.v, self._w, self._p)
+        sk.difference(m, state_in.v, self._w, self._p)
         fk.damping_tet_forces(m, control, x1, self._p, self._tet_u, self._tet_v, self._tet_force)
         sk.velocity_rhs(m, control, self._w, self._force, self._tet_force, *g, h, self._rhs)
         # Initial guess: the explicit kick M^-1 rhs, as for the position solve.
         sk.explicit_kick(m, self._rhs, self._w)
         if in_contact:
-            ck.velocity_constraints(control, cons)
+            ck.velocity_constraints(m, control, cons)
         it_vel = self._solve_damping(control, x1, self._w, h)
-        state_out.v.copy_from(self._w)
+        tk.copy_vectors(self._w, state_out.v, m.serial_vertices)
         if in_contact:
             self._apply(control, x1, self._w, h, self._ap, filtered=False)
             ck.contact_impulses(m, cons, self._rhs, self._ap)
-            ck.friction_velocity(control, cons, state_out.v)
+            ck.friction_velocity(m, control, cons, state_out.v)
         if self.volume is not None:
             it_vol_vel = self.volume.project(control, cons, self._x_new, state_out.v, dt, correct_volume=False)
             self.volume.last_iterations = (it_vol_pos, it_vol_vel)
-        state_out.x.copy_from(self._x_new)
+        tk.copy_vectors(self._x_new, state_out.x, m.serial_vertices)
         if targets and control.has_targets:
-            sk.target_springs(control, state_out.x, state_out.v, dt)
+            sk.target_springs(m, control, state_out.x, state_out.v, dt)
         self.contact_count = int(contacts)
         self.step_count += 1
         self.last_cg_iterations = (it_pos, it_vel)
@@ -201,7 +222,7 @@ class Solver:
         """The target-spring pass of a substep of ``dt`` [s] on ``state`` in place (backward Euler per vertex,
         the same as :meth:`step` does at its end), for steps taken with ``targets=False``."""
         if control.has_targets:
-            sk.target_springs(control, state.x, state.v, dt)
+            sk.target_springs(self.model, control, state.x, state.v, dt)
             self.check_finite(state)
 
     def stable_dt(self, state: State, control: Control) -> float:
@@ -301,20 +322,15 @@ class Solver:
     def _solve_damping(self, control: Control, x, guess, h: float) -> int:
         """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body; returns the
         iteration count."""
-        m = self.model
-        sk.set_initial_guess(self._constraints, guess, self._w)
-        self._apply(control, x, self._w, h, self._ap)
-        active = sk.cg_start(m, self._constraints, self._rhs, self._ap, self._r, self._z, self._p,
-                             self.cg_tolerance, self._cg_floor, self._vertex_term, self._vertex_aux, self._chunk,
-                             self._chunk_aux, self._body_rz, self._body_threshold, self._body_active)
-        if active == 0:
+        m, cons, cg = self.model, self._constraints, self._cg
+        if m.serial_tets and m.serial_vertices and m.serial_sums:
+            # A small arena: the whole solve is one launch (its iterations cost microseconds of work, a launch
+            # tens of them).
+            return int(sk.cg_solve(m, control, cons, x, guess, cg, h, self.cg_tolerance, self._cg_floor,
+                                   self.cg_max_iterations))
+        if sk.cg_begin(m, control, cons, x, guess, cg, h, self.cg_tolerance, self._cg_floor) == 0:
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):
-            fk.damping_tet_forces_of_active(m, control, x, self._p, self._tet_u, self._tet_v, self._tet_force,
-                                            self._body_active)
-            sk.cg_apply_alpha(m, self._constraints, self._tet_force, self._p, h, self._ap, self._vertex_term,
-                              self._chunk, self._body_rz, self._body_active, self._body_alpha)
-            if sk.cg_update(m, self._p, self._ap, self._w, self._r, self._z, self._vertex_term, self._chunk,
-                            self._body_rz, self._body_threshold, self._body_active, self._body_alpha) == 0:
+            if sk.cg_iteration(m, control, cons, x, cg, h) == 0:
                 return iteration
         return self.cg_max_iterations

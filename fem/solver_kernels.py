@@ -14,6 +14,7 @@ the residual and search directions are filtered by the per-vertex projection.
 import taichi as ti
 
 from .contact_kernels import KIND_FULL, KIND_NORMAL, project
+from .force_kernels import damping_corner_forces
 
 @ti.func
 def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(), h,
@@ -33,7 +34,8 @@ def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.templ
 def system_apply(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
                  h: float, out: ti.template(), filtered: ti.template()):
     """out = M p - h D p (D p gathered from ``tet_force``), filtered by the constraints if ``filtered``."""
-    for i in out:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         out[i] = _apply_vertex(model, cons, tet_force, p, h, i, filtered)
 
 
@@ -44,28 +46,6 @@ def chunk_sum(model: ti.template(), vertex_term: ti.template(), c):
     for i in range(model.chunk_start[c], model.chunk_end[c]):
         s += vertex_term[i]
     return s
-
-
-@ti.kernel
-def cg_apply_alpha(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
-                   h: float, ap: ti.template(), vertex_term: ti.template(), chunk_out: ti.template(),
-                   body_rz: ti.template(), body_active: ti.template(), body_alpha: ti.template()):
-    """Ap = S (M - h D) p and alpha = rz / (p . Ap) per body; converged bodies are skipped (alpha 0)."""
-    for i in ap:
-        term = 0.0
-        if body_active[model.vertex_body[i]] != 0:
-            value = _apply_vertex(model, cons, tet_force, p, h, i, True)
-            ap[i] = value
-            term = p[i].dot(value)
-        vertex_term[i] = term
-    for c in model.chunk_start:
-        chunk_out[c] = chunk_sum(model, vertex_term, c)
-    for b in body_alpha:
-        pap = _body_sum(model, chunk_out, b)
-        alpha = 0.0
-        if body_active[b] != 0 and pap > 0.0:
-            alpha = body_rz[b] / pap
-        body_alpha[b] = alpha
 
 
 @ti.func
@@ -84,20 +64,19 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
     Vectors are passed as scalars on purpose: a ``ti.types.vector(3, float)`` annotation fixes its precision
     when the module is imported, so importing before ``backend.init`` would silently pass float32.
     """
-    for i in rhs:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         m = model.vertex_mass[i]
         acc = ti.Vector([gx, gy, gz]) + control.body_acceleration[model.vertex_body[i]]
         rhs[i] = m * v[i] + h * (force[i] + m * acc)
 
 
-@ti.kernel
-def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template(),
-             r: ti.template(), z: ti.template(), p: ti.template(), tolerance: float, floor: float,
-             vertex_term: ti.template(), vertex_aux: ti.template(), chunk_out: ti.template(),
-             chunk_aux: ti.template(), body_rz: ti.template(),
-             body_threshold: ti.template(), body_active: ti.template()) -> ti.i32:
-    """r = S (rhs - A w) (``applied`` = A w for the initial guess), z = p = M^-1 r; per-body thresholds.
-    Returns the number of bodies still active.
+@ti.func
+def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
+              guess: ti.template(), cg: ti.template(), h, tolerance, floor):
+    """w = the initial ``guess`` with the constraints' prescribed components, r = S (rhs - A w), z = p = M^-1 r;
+    per-body thresholds. Returns the number of bodies still active. ``cg`` is the solver's
+    :class:`fem.solver.DampingScratch`.
 
     tolerance: relative reduction of the residual (mass norm). floor: residual relative to the right-hand
     side below which round-off dominates (a few machine epsilons). The preconditioner must stay the mass:
@@ -105,101 +84,180 @@ def cg_start(model: ti.template(), cons: ti.template(), rhs: ti.template(), appl
     and torque, and the solution conserves linear and angular momentum however early CG stops (a Jacobi
     preconditioner with the damping diagonal cut the iterations by 40 % but broke momentum by 1e-7 relative).
     """
-    for i in r:
-        res = project(cons, i, rhs[i] - applied[i])
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        cg.w[i] = _constrained(cons, i, guess[i])
+    _damping_pass(model, control, x, cg.w, cg)
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        res = project(cons, i, cg.rhs[i] - _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, True))
         zi = res / model.vertex_mass[i]
-        r[i] = res
-        z[i] = zi
-        p[i] = zi
-        vertex_term[i] = res.dot(zi)
-        vertex_aux[i] = rhs[i].dot(rhs[i] / model.vertex_mass[i])
-    for c in model.chunk_start:
-        chunk_out[c] = chunk_sum(model, vertex_term, c)
-        chunk_aux[c] = chunk_sum(model, vertex_aux, c)
-    for b in body_rz:
-        rz = _body_sum(model, chunk_out, b)
+        cg.r[i] = res
+        cg.z[i] = zi
+        cg.p[i] = zi
+        cg.vertex_term[i] = res.dot(zi)
+        cg.vertex_aux[i] = cg.rhs[i].dot(cg.rhs[i] / model.vertex_mass[i])
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
+        cg.chunk[c] = chunk_sum(model, cg.vertex_term, c)
+        cg.chunk_aux[c] = chunk_sum(model, cg.vertex_aux, c)
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
+        rz = _body_sum(model, cg.chunk, b)
         # Converged when the residual (mass norm) fell by ``tolerance`` from its start, or reached the
         # round-off floor of the right-hand side; both per body.
-        body_threshold[b] = ti.max(tolerance * tolerance * rz, floor * floor * _body_sum(model, chunk_aux, b))
-        body_rz[b] = rz
-        body_active[b] = 1 if rz > body_threshold[b] else 0
+        cg.body_threshold[b] = ti.max(tolerance * tolerance * rz, floor * floor * _body_sum(model, cg.chunk_aux, b))
+        cg.body_rz[b] = rz
+        cg.body_active[b] = 1 if rz > cg.body_threshold[b] else 0
     active = 0
-    for b in body_active:
-        active += body_active[b]  # integer sum: exact in any order
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
+        active += cg.body_active[b]  # integer sum: exact in any order
     return active
 
 
 @ti.kernel
-def cg_update(model: ti.template(), p: ti.template(), ap: ti.template(), w: ti.template(), r: ti.template(),
-              z: ti.template(), vertex_term: ti.template(), chunk_out: ti.template(), body_rz: ti.template(),
-              body_threshold: ti.template(), body_active: ti.template(), body_alpha: ti.template()) -> ti.i32:
-    """w += alpha p, r -= alpha Ap, z = M^-1 r, p = z + beta p; returns the bodies still active (on the
-    CPU a launch waits for its kernel anyway, so the convergence test costs no extra launch). Bodies that
-    had converged before this iteration are left as they are."""
-    for i in w:
+def cg_begin(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
+             guess: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float) -> ti.i32:
+    """The start of a damping solve (:func:`_cg_start`) in one launch; returns the bodies active."""
+    return _cg_start(model, control, cons, x, guess, cg, h, tolerance, floor)
+
+
+@ti.func
+def _damping_pass(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
+                  cg: ti.template()):
+    """cg.tet_force = the damping corner forces D(x) w of every tet."""
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
+        damping_corner_forces(model, control, x, w, cg.tet_u, cg.tet_v, cg.tet_force, t)
+
+
+@ti.func
+def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
+                  cg: ti.template(), h):
+    """One CG iteration of every active body; returns the bodies still active.
+
+    q = S (M - h D(x)) p (the damping product of the active bodies' tets, then the gather), alpha = rz /
+    (p . q); w += alpha p, r -= alpha q, z = M^-1 r, beta = rz_new / rz, p = z + beta p. Bodies that had
+    converged before this iteration are left as they are (a converged body's search direction no longer
+    moves, so its corner forces are not computed).
+    """
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
+        if cg.body_active[model.tet_body[t]] != 0:
+            damping_corner_forces(model, control, x, cg.p, cg.tet_u, cg.tet_v, cg.tet_force, t)
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        term = 0.0
+        if cg.body_active[model.vertex_body[i]] != 0:
+            value = _apply_vertex(model, cons, cg.tet_force, cg.p, h, i, True)
+            cg.ap[i] = value
+            term = cg.p[i].dot(value)
+        cg.vertex_term[i] = term
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
+        cg.chunk[c] = chunk_sum(model, cg.vertex_term, c)
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
+        pap = _body_sum(model, cg.chunk, b)
+        alpha = 0.0
+        if cg.body_active[b] != 0 and pap > 0.0:
+            alpha = cg.body_rz[b] / pap
+        cg.body_alpha[b] = alpha
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         term = 0.0
         b = model.vertex_body[i]
-        if body_active[b] != 0:
-            alpha = body_alpha[b]
-            w[i] += alpha * p[i]
-            r[i] -= alpha * ap[i]
-            zi = r[i] / model.vertex_mass[i]
-            z[i] = zi
-            term = r[i].dot(zi)
-        vertex_term[i] = term
-    for c in model.chunk_start:
-        chunk_out[c] = chunk_sum(model, vertex_term, c)
-    for b in body_rz:
-        rz_new = _body_sum(model, chunk_out, b)
+        if cg.body_active[b] != 0:
+            alpha = cg.body_alpha[b]
+            cg.w[i] += alpha * cg.p[i]
+            cg.r[i] -= alpha * cg.ap[i]
+            zi = cg.r[i] / model.vertex_mass[i]
+            cg.z[i] = zi
+            term = cg.r[i].dot(zi)
+        cg.vertex_term[i] = term
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
+        cg.chunk[c] = chunk_sum(model, cg.vertex_term, c)
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
+        rz_new = _body_sum(model, cg.chunk, b)
         beta = 0.0
-        if body_active[b] != 0:
-            if body_rz[b] > 0.0:
-                beta = rz_new / body_rz[b]
-            body_rz[b] = rz_new
-            body_active[b] = 1 if rz_new > body_threshold[b] else 0
-        body_alpha[b] = beta  # reused as beta for the direction update below
-    for i in p:
+        if cg.body_active[b] != 0:
+            if cg.body_rz[b] > 0.0:
+                beta = rz_new / cg.body_rz[b]
+            cg.body_rz[b] = rz_new
+            cg.body_active[b] = 1 if rz_new > cg.body_threshold[b] else 0
+        cg.body_alpha[b] = beta  # reused as beta for the direction update below
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         b = model.vertex_body[i]
-        if body_active[b] != 0:
-            p[i] = z[i] + body_alpha[b] * p[i]
+        if cg.body_active[b] != 0:
+            cg.p[i] = cg.z[i] + cg.body_alpha[b] * cg.p[i]
     active = 0
-    for b in body_active:
-        active += body_active[b]
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
+        active += cg.body_active[b]
     return active
 
 
 @ti.kernel
-def set_initial_guess(cons: ti.template(), guess: ti.template(), w: ti.template()):
-    """w = guess with the constrained velocity components replaced by their prescribed values."""
-    for i in w:
-        value = guess[i]
-        kind = cons.kind[i]
-        if kind == KIND_FULL:
-            value = cons.velocity[i]
-        elif kind == KIND_NORMAL:
-            n = cons.normal[i]
-            value = value - n.dot(value) * n + cons.velocity[i]
-        w[i] = value
+def cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
+                 cg: ti.template(), h: float) -> ti.i32:
+    """One CG iteration (:func:`_cg_iteration`) in one launch; returns the bodies still active."""
+    return _cg_iteration(model, control, cons, x, cg, h)
 
 
 @ti.kernel
-def advance_positions(x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template()):
+def cg_solve(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
+             guess: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float,
+             max_iterations: ti.i32) -> ti.i32:
+    """A whole damping solve in one launch, for an arena whose loops all run serially (every loop nested in
+    the ``while`` is serial): the same iterations and bits as :func:`cg_begin`, then :func:`cg_iteration`
+    until no body is active. Returns the iterations taken (``max_iterations`` if some body did not
+    converge)."""
+    active = _cg_start(model, control, cons, x, guess, cg, h, tolerance, floor)
+    iteration = 0
+    while active > 0 and iteration < max_iterations:
+        active = _cg_iteration(model, control, cons, x, cg, h)
+        iteration += 1
+    return iteration
+
+
+@ti.func
+def _constrained(cons: ti.template(), i, value):
+    """``value`` of vertex i with its constrained velocity components replaced by their prescribed values."""
+    kind = cons.kind[i]
+    result = value
+    if kind == KIND_FULL:
+        result = cons.velocity[i]
+    elif kind == KIND_NORMAL:
+        n = cons.normal[i]
+        result = value - n.dot(value) * n + cons.velocity[i]
+    return result
+
+
+@ti.kernel
+def advance_positions(model: ti.template(), x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template()):
     """x_out = x0 + dt w."""
-    for i in x_out:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         x_out[i] = x0[i] + dt * w[i]
 
 
 @ti.kernel
 def explicit_kick(model: ti.template(), rhs: ti.template(), out: ti.template()):
     """out = M^-1 rhs: the velocity after an explicit half kick, the position solve's initial guess."""
-    for i in out:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         out[i] = rhs[i] / model.vertex_mass[i]
 
 
 @ti.kernel
-def difference(a: ti.template(), b: ti.template(), out: ti.template()):
+def difference(model: ti.template(), a: ti.template(), b: ti.template(), out: ti.template()):
     """out = a - b."""
-    for i in out:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         out[i] = a[i] - b[i]
 
 
@@ -211,7 +269,8 @@ def velocity_rhs(model: ti.template(), control: ti.template(), w: ti.template(),
     The right-hand side of the velocity update from w = v^{n+1/2}, where d = v^n - v^{n+1/2} makes the
     step's damping trapezoidal. Vectors travel as scalars for the reason given in :func:`half_step_rhs`.
     """
-    for i in rhs:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         m = model.vertex_mass[i]
         acc = ti.Vector([gx, gy, gz]) + control.body_acceleration[model.vertex_body[i]]
         damping = ti.Vector([0.0, 0.0, 0.0])
@@ -232,10 +291,12 @@ def _finite(value):
 def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), vertex_term: ti.template(),
                      chunk_flag: ti.template()) -> ti.i32:
     """chunk_flag[c] = 1 where chunk c holds a NaN or infinite position or velocity; returns how many."""
-    for i in x:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         vertex_term[i] = 0.0 if _finite(x[i]) and _finite(v[i]) else 1.0
     total = 0
-    for c in model.chunk_start:
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
         bad = 0
         if chunk_sum(model, vertex_term, c) > 0.0:
             bad = 1
@@ -245,7 +306,7 @@ def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), v
 
 
 @ti.kernel
-def target_springs(control: ti.template(), x: ti.template(), v: ti.template(), dt: float):
+def target_springs(model: ti.template(), control: ti.template(), x: ti.template(), v: ti.template(), dt: float):
     """Backward Euler of each vertex's target spring, split after the Newmark step (fem-anchors 2.3).
 
     With a = -k (x - x*) - c (v - v*) per unit mass, the change delta = v^{n+1} - v_hat solves
@@ -253,7 +314,8 @@ def target_springs(control: ti.template(), x: ti.template(), v: ti.template(), d
     v_hat + delta). Without other forces this is exactly backward Euler, stable for any k, c >= 0; as k grows
     the vertex lands on its target.
     """
-    for i in x:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         k = control.vertex_target_stiffness[i]
         c = control.vertex_target_damping[i]
         if control.vertex_pinned[i] == 0 and (k > 0.0 or c > 0.0):

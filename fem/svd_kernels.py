@@ -225,7 +225,11 @@ def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: t
 def svd_lanes(svd: ti.types.ndarray(ndim=2), width: ti.template(), sweep_count: ti.template(),
               tiny: ti.template()):
     """U, V, sigma of the matrices in rows 0-8 of ``svd`` (21, lane_count), ``width`` matrices per loop item;
-    compile it with ``real_matrix_scalarize`` off (:func:`signed_svd_scratch`)."""
+    compile it with ``real_matrix_scalarize`` off (:func:`signed_svd_scratch`).
+
+    Always a parallel loop, in every arena: the same loop serialized compiles to different code that rounds
+    differently (measured: up to 3e-6 apart in f32), so a small arena, whose other loops run serially
+    (``Model.serial_tets``), would not step the same bits as a large one."""
     for block in range(svd.shape[1] // width):
         base = block * width
         a = [ti.Vector([svd[r, base + l] for l in ti.static(range(width))]) for r in ti.static(range(9))]

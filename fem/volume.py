@@ -118,13 +118,13 @@ class VolumeProjection:
         m = self.model
         vk.prepare(m, control, constraints, self, x, v, float(dt), self.recovery_rate, int(correct_volume),
                    self.tolerance, self._floor)
-        if vk.count_active(self) == 0:
+        if vk.count_active(m, self) == 0:
             return 0
         iterations = self.max_iterations
         for iteration in range(1, self.max_iterations + 1):
             vk.apply_z(m, constraints, self)
             vk.iterate(m, self)
-            if iteration % CHECK_EVERY == 0 and vk.count_active(self) == 0:
+            if iteration % CHECK_EVERY == 0 and vk.count_active(m, self) == 0:
                 iterations = iteration
                 break
         vk.finish(m, constraints, self, v)
@@ -137,7 +137,7 @@ class VolumeProjection:
 
         if self._constraints is None:
             self._constraints = VertexConstraints(self.model.vertex_count)
-        ck.load_pins(control, self._constraints)
+        ck.load_pins(self.model, control, self._constraints)
         return self.project(control, self._constraints, state.x, state.v, dt, correct_volume=correct_volume)
 
     def nodal_volumes(self, state: State, control: Control) -> tuple[np.ndarray, np.ndarray]:

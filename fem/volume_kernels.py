@@ -61,7 +61,8 @@ def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), p
     contacts) or carrying a target spring; normal-constrained contacts move only tangentially.
     correct_volume: 1 aims at r_p = clamp(V_rest - V, +-V_rest dt rate) / dt (position update), 0 at r = 0.
     """
-    for i in proj.vertex_kind:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         kind = 0
         if cons.kind[i] == KIND_FULL or control.vertex_pinned[i] != 0 \
                 or control.vertex_target_stiffness[i] > 0.0:
@@ -69,7 +70,8 @@ def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), p
         elif cons.kind[i] == KIND_NORMAL:
             kind = KIND_NORMAL
         proj.vertex_kind[i] = kind
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         idx = model.tet_indices[t]
         x0 = x[idx[0]]
         e0, e1, e2 = x[idx[1]] - x0, x[idx[2]] - x0, x[idx[3]] - x0
@@ -94,7 +96,8 @@ def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), p
         proj.tet_divergence[t] = divergence
         proj.tet_diag[t] = diag / 16.0
         proj.tet_diag_free[t] = diag_free / 16.0
-    for i in proj.vertex_term:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         volume = 0.25 * _gather_scalar(model, proj.tet_volume, i)
         rest = 0.25 * _gather_scalar(model, proj.tet_rest_volume, i)
         diag = _gather_scalar(model, proj.tet_diag, i)
@@ -121,10 +124,12 @@ def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), p
         proj.vertex_ap[i] = 0.0
         proj.vertex_term[i] = rhs * rhs * pinv
         proj.vertex_aux[i] = aux
-    for c in model.chunk_start:
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
         proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
         proj.chunk_b[c] = _chunk_sum(model, proj.vertex_aux, c)
-    for b in proj.body_rho:
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
         # The tolerance applies to z . Az, set at the first iteration (iterate); here only the round-off floor.
         floor_threshold = floor * floor * _body_sum(model, proj.chunk_b, b)
         proj.body_threshold[b] = floor_threshold
@@ -136,10 +141,12 @@ def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), p
 @ti.func
 def _spread(model: ti.template(), cons: ti.template(), proj: ti.template(), q: ti.template()):
     """proj.vertex_y = S M^-1 S J^T q (two fused passes: per tet, then a gather per vertex)."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         idx = model.tet_indices[t]
         proj.tet_q[t] = 0.25 * (q[idx[0]] + q[idx[1]] + q[idx[2]] + q[idx[3]])
-    for i in proj.vertex_y:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         total = ti.Vector([0.0, 0.0, 0.0])
         for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_entries[e]
@@ -151,19 +158,22 @@ def _spread(model: ti.template(), cons: ti.template(), proj: ti.template(), q: t
 def apply_z(model: ti.template(), cons: ti.template(), proj: ti.template()):
     """az = A z on the active rows of active bodies, and the chunk sums of z . az (into chunk_a)."""
     _spread(model, cons, proj, proj.vertex_z)
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         idx = model.tet_indices[t]
         s = 0.0
         for a in ti.static(range(4)):
             s += proj.tet_grad[t, a].dot(proj.vertex_y[idx[a]])
         proj.tet_q[t] = s
-    for i in proj.vertex_term:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         value = 0.0
         if proj.vertex_pinv[i] > 0.0:
             value = 0.25 * _gather_scalar(model, proj.tet_q, i)
         proj.vertex_az[i] = value
         proj.vertex_term[i] = proj.vertex_z[i] * value
-    for c in model.chunk_start:
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
         proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
 
 
@@ -177,7 +187,8 @@ def iterate(model: ti.template(), proj: ti.template()):
     range of A*: a right-hand side with a part A cannot reach (held vertices, painted weights) still stops,
     and that part never accumulates in lam.
     """
-    for b in proj.body_rho:
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
         rho_new = _body_sum(model, proj.chunk_a, b)
         beta = 0.0
         if proj.body_active[b] != 0:
@@ -191,7 +202,8 @@ def iterate(model: ti.template(), proj: ti.template()):
             else:
                 proj.body_active[b] = 0
         proj.body_alpha[b] = beta  # holds beta until the direction update below
-    for i in proj.vertex_term:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         b = model.vertex_body[i]
         term = 0.0
         if proj.body_active[b] != 0:
@@ -202,9 +214,11 @@ def iterate(model: ti.template(), proj: ti.template()):
             proj.vertex_ap[i] = ap
             term = ap * ap * proj.vertex_pinv[i]
         proj.vertex_term[i] = term
-    for c in model.chunk_start:
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
         proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
-    for b in proj.body_rho:
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
         den = _body_sum(model, proj.chunk_a, b)
         alpha = 0.0
         if proj.body_active[b] != 0:
@@ -213,7 +227,8 @@ def iterate(model: ti.template(), proj: ti.template()):
             else:
                 proj.body_active[b] = 0
         proj.body_alpha[b] = alpha
-    for i in proj.vertex_lam:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         alpha = proj.body_alpha[model.vertex_body[i]]
         if alpha != 0.0:
             proj.vertex_lam[i] += alpha * proj.vertex_p[i]
@@ -223,9 +238,10 @@ def iterate(model: ti.template(), proj: ti.template()):
 
 
 @ti.kernel
-def count_active(proj: ti.template()) -> ti.i32:
+def count_active(model: ti.template(), proj: ti.template()) -> ti.i32:
     active = 0
-    for b in proj.body_active:
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
         active += proj.body_active[b]  # integer sum: exact in any order
     return active
 
@@ -234,19 +250,22 @@ def count_active(proj: ti.template()) -> ti.i32:
 def finish(model: ti.template(), cons: ti.template(), proj: ti.template(), v: ti.template()):
     """v -= S M^-1 S J^T lam."""
     _spread(model, cons, proj, proj.vertex_lam)
-    for i in v:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         v[i] -= proj.vertex_y[i]
 
 
 @ti.kernel
 def nodal_volumes(model: ti.template(), control: ti.template(), proj: ti.template(), x: ti.template()):
     """proj.vertex_volume and proj.vertex_rest_volume [m^3] at positions ``x`` (diagnostics)."""
-    for t in model.tet_indices:
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
         idx = model.tet_indices[t]
         x0 = x[idx[0]]
         e0, e1, e2 = x[idx[1]] - x0, x[idx[2]] - x0, x[idx[3]] - x0
         proj.tet_volume[t] = e0.dot(e1.cross(e2)) / 6.0
         proj.tet_rest_volume[t] = model.tet_rest_volume[t] / control.tet_rest_stretch_inverse[t].determinant()
-    for i in proj.vertex_volume:
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
         proj.vertex_volume[i] = 0.25 * _gather_scalar(model, proj.tet_volume, i)
         proj.vertex_rest_volume[i] = 0.25 * _gather_scalar(model, proj.tet_rest_volume, i)

@@ -74,7 +74,7 @@ def test_projection_matches_numpy_twin(taichi_f64, correct_volume):
     pins = np.array([0, 7, model.bodies[1].vertex_start + 2])
     control.pin(pins)
     cons = VertexConstraints(n)
-    ck.load_pins(control, cons)
+    ck.load_pins(model, control, cons)
     kind = cons.kind.to_numpy()
     sliding = np.array([3, 11, model.bodies[1].vertex_start + 5])
     normal = rng.standard_normal((sliding.size, 3))
