@@ -28,11 +28,12 @@ REDUCTION_CHUNK = 256
 
 DAMPING_MODELS = {"diagonal": 0, "green": 1}
 
-#: Work per element of the heaviest loops of a substep [s], on one thread of the 2-vCPU machine of
-#: docs/performance.md: a tet loop (the damping product), a vertex loop (a gather of the corner forces plus
-#: vector updates) and a reduction (one add per vertex). :func:`fem.backend.serial_loop` weighs them against
-#: the cost of handing a loop to the worker threads.
-TET_LOOP_SECONDS = 70e-9
+#: Work per element of the heaviest loops of a substep [s], measured serially on one thread of the 2-vCPU
+#: machine of docs/performance.md (kernel profiler, a 1,647-tet, 501-vertex arena): a tet loop (the damping
+#: product 29 ns, the stresses from the SVD 26 ns), a vertex loop (a gather of the corner forces plus vector
+#: updates, 18-20 ns) and a reduction (one add per vertex). :func:`fem.backend.serial_loop` weighs them
+#: against the cost of handing a loop to the worker threads.
+TET_LOOP_SECONDS = 30e-9
 VERTEX_LOOP_SECONDS = 20e-9
 SUM_LOOP_SECONDS = 1e-9
 

@@ -124,6 +124,14 @@ def cg_begin(model: ti.template(), control: ti.template(), cons: ti.template(), 
 
 
 @ti.func
+def _chunk_sums(model: ti.template(), vertex_term: ti.template(), out: ti.template()):
+    """out[c] = the fixed-order sum of ``vertex_term`` over chunk c, for every chunk."""
+    ti.loop_config(serialize=model.serial_sums)
+    for c in range(model.chunk_count):
+        out[c] = chunk_sum(model, vertex_term, c)
+
+
+@ti.func
 def _damping_pass(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
                   cg: ti.template()):
     """cg.tet_force = the damping corner forces D(x) w of every tet."""
@@ -154,9 +162,7 @@ def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.templat
             cg.ap[i] = value
             term = cg.p[i].dot(value)
         cg.vertex_term[i] = term
-    ti.loop_config(serialize=model.serial_sums)
-    for c in range(model.chunk_count):
-        cg.chunk[c] = chunk_sum(model, cg.vertex_term, c)
+    _chunk_sums(model, cg.vertex_term, cg.chunk)
     ti.loop_config(serialize=model.serial_sums)
     for b in range(model.body_count):
         pap = _body_sum(model, cg.chunk, b)
@@ -176,9 +182,7 @@ def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.templat
             cg.z[i] = zi
             term = cg.r[i].dot(zi)
         cg.vertex_term[i] = term
-    ti.loop_config(serialize=model.serial_sums)
-    for c in range(model.chunk_count):
-        cg.chunk[c] = chunk_sum(model, cg.vertex_term, c)
+    _chunk_sums(model, cg.vertex_term, cg.chunk)
     ti.loop_config(serialize=model.serial_sums)
     for b in range(model.body_count):
         rz_new = _body_sum(model, cg.chunk, b)
