@@ -165,12 +165,11 @@ class Solver:
         # Position update at x^n; contacts found on the predicted positions enter the damping solve as
         # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x)
-        sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._rhs)
-        # Initial guess: the explicit kick M^-1 rhs. Its residual h D M^-1 rhs is the damping's alone: no net
-        # force or torque, and with the mass preconditioner CG keeps it so, so momentum and angular momentum
-        # are exact however early CG stops; and what CG leaves unresolved is a share of the damping only, not
-        # of the elastic and gravity kick (a free fall is exact).
-        sk.explicit_kick(m, self._rhs, self._w)
+        sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
+        # Initial guess: the explicit kick M^-1 rhs (half_step_rhs leaves it in w). Its residual h D M^-1 rhs
+        # is the damping's alone: no net force or torque, and with the mass preconditioner CG keeps it so, so
+        # momentum and angular momentum are exact however early CG stops; and what CG leaves unresolved is a
+        # share of the damping only, not of the elastic and gravity kick (a free fall is exact).
         it_pos = self._solve_damping(control, state_in.x, self._w, h)
         contacts = 0
         for collider in colliders:
@@ -194,11 +193,8 @@ class Solver:
         # trapezoidal (the D (v^n - v^{n+1/2}) term of the right-hand side).
         x1 = self._x_new
         self._elastic(control, x1)
-        sk.difference(m, state_in.v, self._w, self._p)
-        fk.damping_tet_forces(m, control, x1, self._p, self._tet_u, self._tet_v, self._tet_force)
-        sk.velocity_rhs(m, control, self._w, self._force, self._tet_force, *g, h, self._rhs)
-        # Initial guess: the explicit kick M^-1 rhs, as for the position solve.
-        sk.explicit_kick(m, self._rhs, self._w)
+        # Initial guess: the explicit kick M^-1 rhs, as for the position solve (both in one launch).
+        sk.velocity_rhs(m, control, x1, state_in.v, self._force, *g, h, self._cg)
         if in_contact:
             ck.velocity_constraints(m, control, cons)
         it_vel = self._solve_damping(control, x1, self._w, h)

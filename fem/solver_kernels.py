@@ -58,8 +58,9 @@ def _body_sum(model: ti.template(), chunk_out: ti.template(), body):
 
 @ti.kernel
 def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template(), force: ti.template(),
-                  gx: float, gy: float, gz: float, h: float, rhs: ti.template()):
-    """rhs = M v + h (f_elastic + M (g + a_body)), gravity g = (gx, gy, gz) [m/s^2].
+                  gx: float, gy: float, gz: float, h: float, cg: ti.template()):
+    """cg.rhs = M v + h (f_elastic + M (g + a_body)), gravity g = (gx, gy, gz) [m/s^2], and the position
+    solve's initial guess cg.w = M^-1 rhs, the explicit half kick.
 
     Vectors are passed as scalars on purpose: a ``ti.types.vector(3, float)`` annotation fixes its precision
     when the module is imported, so importing before ``backend.init`` would silently pass float32.
@@ -68,7 +69,9 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
     for i in range(model.vertex_count):
         m = model.vertex_mass[i]
         acc = ti.Vector([gx, gy, gz]) + control.body_acceleration[model.vertex_body[i]]
-        rhs[i] = m * v[i] + h * (force[i] + m * acc)
+        rhs = m * v[i] + h * (force[i] + m * acc)
+        cg.rhs[i] = rhs
+        cg.w[i] = rhs / m
 
 
 @ti.func
@@ -250,29 +253,19 @@ def advance_positions(model: ti.template(), x0: ti.template(), w: ti.template(),
 
 
 @ti.kernel
-def explicit_kick(model: ti.template(), rhs: ti.template(), out: ti.template()):
-    """out = M^-1 rhs: the velocity after an explicit half kick, the position solve's initial guess."""
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        out[i] = rhs[i] / model.vertex_mass[i]
+def velocity_rhs(model: ti.template(), control: ti.template(), x: ti.template(), v: ti.template(),
+                 force: ti.template(), gx: float, gy: float, gz: float, h: float, cg: ti.template()):
+    """cg.rhs = M w + h (f_elastic + M (g + a_body)) + h D(x) d for w = cg.w = v^{n+1/2} and d = v - w, and
+    the velocity solve's initial guess cg.w = M^-1 rhs (the explicit half kick); cg.p holds d after.
 
-
-@ti.kernel
-def difference(model: ti.template(), a: ti.template(), b: ti.template(), out: ti.template()):
-    """out = a - b."""
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        out[i] = a[i] - b[i]
-
-
-@ti.kernel
-def velocity_rhs(model: ti.template(), control: ti.template(), w: ti.template(), force: ti.template(),
-                 tet_force: ti.template(), gx: float, gy: float, gz: float, h: float, rhs: ti.template()):
-    """rhs = M w + h (f_elastic + M (g + a_body)) + h D d, with D d gathered from ``tet_force``.
-
-    The right-hand side of the velocity update from w = v^{n+1/2}, where d = v^n - v^{n+1/2} makes the
-    step's damping trapezoidal. Vectors travel as scalars for the reason given in :func:`half_step_rhs`.
+    The right-hand side of the velocity update from v^{n+1/2}, where d = v^n - v^{n+1/2} makes the step's
+    damping trapezoidal; D(x) d goes through cg.tet_force with the frames of the last elastic pass at ``x``.
+    Vectors travel as scalars for the reason given in :func:`half_step_rhs`.
     """
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        cg.p[i] = v[i] - cg.w[i]
+    _damping_pass(model, control, x, cg.p, cg)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         m = model.vertex_mass[i]
@@ -280,8 +273,10 @@ def velocity_rhs(model: ti.template(), control: ti.template(), w: ti.template(),
         damping = ti.Vector([0.0, 0.0, 0.0])
         for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_entries[e]
-            damping += tet_force[entry // 4, entry % 4]
-        rhs[i] = m * w[i] + h * (force[i] + m * acc + damping)
+            damping += cg.tet_force[entry // 4, entry % 4]
+        rhs = m * cg.w[i] + h * (force[i] + m * acc + damping)
+        cg.rhs[i] = rhs
+        cg.w[i] = rhs / m
 
 
 @ti.func
