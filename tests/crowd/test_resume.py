@@ -173,7 +173,10 @@ def test_kill_9_then_resume_gives_the_uninterrupted_cache(scene_file, reference,
     cache = out / "shot.h5"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])}
     command = [sys.executable, "-m", "crowd", "-q", "run", str(scene_file), "-o", str(out)]
-    kill_at = int(np.random.default_rng(int(time.time())).integers(4, FRAME_END))  # a random frame past a checkpoint
+    # A random frame past a complete checkpoint: the first one is written right after frame index 3, so a
+    # kill as soon as frames_done reads 4 can land inside it (then no checkpoint is complete and the resume
+    # rightly starts over; seen once in a fresh-clone suite run, reproduced with a tight poll).
+    kill_at = int(np.random.default_rng(int(time.time())).integers(5, FRAME_END))
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 300
     while _frames_done(cache) < kill_at and process.poll() is None and time.monotonic() < deadline:
