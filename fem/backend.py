@@ -128,7 +128,6 @@ def config() -> BackendConfig:
 _handoff: float | None = None
 
 
-
 def handoff_seconds() -> float:
     """What one parallel loop costs on the CPU beyond its work [s]: waking Taichi's worker threads and
     waiting for them (a serial loop runs on the calling thread). Measured once per process, from the

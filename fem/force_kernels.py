@@ -251,14 +251,21 @@ def damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.te
     _store_corner_forces(tet_force, t, G)
 
 
+@ti.func
+def damping_pass(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
+                 tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+    """The loop of :func:`damping_tet_forces`, for kernels that fuse it with other work."""
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
+        damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
+
+
 @ti.kernel
 def damping_tet_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
                        tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """Corner forces D(x) w of the damping stress for velocities ``w`` at positions ``x``; U, V frozen
     from the last :func:`elastic_tet_forces` call at the same ``x``."""
-    ti.loop_config(serialize=model.serial_tets)
-    for t in range(model.tet_count):
-        damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
+    damping_pass(model, control, x, w, tet_u, tet_v, tet_force)
 
 
 @ti.kernel

@@ -201,7 +201,6 @@ class Model:
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
         self.host_chunk_start = chunk_start
-        self.loops = loops
         if loops == "auto":
             self.serial_tets = backend.serial_loop(self.tet_count, TET_LOOP_SECONDS)
             self.serial_vertices = backend.serial_loop(self.vertex_count, VERTEX_LOOP_SECONDS)

@@ -130,7 +130,7 @@ class Solver:
         V, T, B, C = model.vertex_count, model.tet_count, model.body_count, model.chunk_count
         cg = self._cg = DampingScratch(V, T, B, C)
         self._tet_u, self._tet_v, self._tet_force = cg.tet_u, cg.tet_v, cg.tet_force
-        self._rhs, self._w, self._r, self._z, self._p, self._ap = cg.rhs, cg.w, cg.r, cg.z, cg.p, cg.ap
+        self._rhs, self._w, self._ap = cg.rhs, cg.w, cg.ap
         self._vertex_term = cg.vertex_term
         self._chunk_flag = ti.field(ti.i32, C)
         self._tet_energy = ti.field(float, T)

@@ -14,7 +14,7 @@ the residual and search directions are filtered by the per-vertex projection.
 import taichi as ti
 
 from .contact_kernels import KIND_FULL, KIND_NORMAL, project
-from .force_kernels import damping_corner_forces
+from .force_kernels import damping_corner_forces, damping_pass
 
 @ti.func
 def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(), h,
@@ -90,7 +90,7 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         cg.w[i] = _constrained(cons, i, guess[i])
-    _damping_pass(model, control, x, cg.w, cg)
+    damping_pass(model, control, x, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         res = project(cons, i, cg.rhs[i] - _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, True))
@@ -132,15 +132,6 @@ def _chunk_sums(model: ti.template(), vertex_term: ti.template(), out: ti.templa
     ti.loop_config(serialize=model.serial_sums)
     for c in range(model.chunk_count):
         out[c] = chunk_sum(model, vertex_term, c)
-
-
-@ti.func
-def _damping_pass(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
-                  cg: ti.template()):
-    """cg.tet_force = the damping corner forces D(x) w of every tet."""
-    ti.loop_config(serialize=model.serial_tets)
-    for t in range(model.tet_count):
-        damping_corner_forces(model, control, x, w, cg.tet_u, cg.tet_v, cg.tet_force, t)
 
 
 @ti.func
@@ -265,7 +256,7 @@ def velocity_rhs(model: ti.template(), control: ti.template(), x: ti.template(),
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         cg.p[i] = v[i] - cg.w[i]
-    _damping_pass(model, control, x, cg.p, cg)
+    damping_pass(model, control, x, cg.p, cg.tet_u, cg.tet_v, cg.tet_force)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         m = model.vertex_mass[i]
