@@ -8,9 +8,9 @@ Euler v += dt f / m, x += dt v (no gravity, no ground, no damping). Workload: a 
 
 Contenders, each in its own process (Taichi's precision is per process); a missing one is listed, not fatal:
 
-- ours: ``fem.force_kernels.elastic_tet_forces`` + ``gather_vertex_forces`` + a symplectic Euler kernel, for
-  ``StableNeoHookean`` and ``Corotated`` (Irving 2004), on whichever path ``elastic_tet_forces`` takes (the
-  signed SVD of ``fem.backend``, or none where the Model's materials need none);
+- ours: ``fem.force_kernels.elastic_vertex_forces`` + a symplectic Euler kernel, for ``StableNeoHookean``
+  and ``Corotated`` (Irving 2004), on whichever path ``elastic_tet_forces`` takes (the signed SVD of
+  ``fem.backend``; for SNH no SVD, on the CPU the SIMD lanes of ``fem.snh_lane_kernels``);
 - numpy: a vectorised twin written here, one thread (F-form SNH, ``np.linalg.svd`` for corotated,
   ``np.bincount`` scatter);
 - Newton ``SolverSemiImplicit`` on Warp's CPU device (one thread), ``add_soft_mesh`` on the same vertices and
@@ -162,8 +162,7 @@ def _worker_ours(args):
             force = ti.Vector.field(3, float, model.vertex_count)
 
             def substep():
-                fk.elastic_tet_forces(model, control, state.x, tet_u, tet_v, tet_force)
-                fk.gather_vertex_forces(model, tet_force, force)
+                fk.elastic_vertex_forces(model, control, state.x, tet_u, tet_v, tet_force, force)
                 symplectic_euler(state.x, state.v, force, model.vertex_mass, DT)
 
             if size == CHECK_SIZE:
@@ -177,7 +176,8 @@ def _worker_ours(args):
                              "tets": model.tet_count, "vertices": model.vertex_count, "threads": args.threads,
                              "precision": args.precision,
                              # a Model whose materials need no SVD may skip it (fem.force_kernels, newer trees)
-                             "svd": config.svd if getattr(model, "needs_svd", True) else "none", **timing})
+                             "svd": ("lanes" if getattr(model, "lanes", None) is not None else "none")
+                             if not getattr(model, "needs_svd", True) else config.svd, **timing})
                 print(f"  ours {material_label} {size}: {timing['s'] * 1e3:.2f} ms/substep", file=sys.stderr,
                       flush=True)
     _emit(rows)
@@ -563,7 +563,8 @@ def _report(args, rows, status, ceilings, check_lines, check, load_before, load_
           "the stretches, not fixed-corotated's lam (J - 1) J F^-T (Stomakhin 2012) that perf-baselines.md "
           "section 2 timed; same SVD, different stress.")
     ours_snh = sorted({r["svd"] for r in rows if r["contender"] == "ours" and r["material"] == "snh"})
-    how = {(): "(not run)", ("none",): "without an SVD (F-form)"}.get(
+    how = {(): "(not run)", ("none",): "without an SVD (F-form)",
+           ("lanes",): "without an SVD (F-form), on SIMD lanes (fem.snh_lane_kernels)"}.get(
         tuple(ours_snh), f"through the signed SVD ({', '.join(ours_snh)})")
     print(f"[2] SNH: ours evaluated it {how} in this run; numpy, Newton and Genesis evaluate it from F (no "
           "SVD). Newton and Genesis read their Lame "

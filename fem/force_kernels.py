@@ -26,9 +26,11 @@ passes run only if some tet needs them (``Model.needs_svd``) and write only thos
 """
 
 
+import numpy as np
 import taichi as ti
 
 from . import backend
+from . import snh_lane_kernels as lk
 from . import svd_kernels as sv
 from .material_kernels import (energy_density, invariant_energy_density, invariant_stress_coefficients,
                                principal_stress)
@@ -127,10 +129,11 @@ def _invariant_energy(model: ti.template(), control: ti.template(), x: ti.templa
 @ti.kernel
 def elastic_tet_forces_invariant(model: ti.template(), control: ti.template(), x: ti.template(),
                                  tet_force: ti.template()):
-    """Elastic corner forces at positions ``x`` of the tets that need no SVD: P = a F + b cof(F)."""
+    """Elastic corner forces at positions ``x`` of the tets that need no SVD and take no lanes:
+    P = a F + b cof(F)."""
     ti.loop_config(serialize=model.serial_tets)
     for t in range(model.tet_count):
-        if model.tet_needs_svd[t] == 0:
+        if model.tet_needs_svd[t] == 0 and model.tet_lanes[t] == 0:
             _invariant_corner_forces(model, control, x, tet_force, t)
 
 
@@ -207,9 +210,11 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     keeps U, V in ``tet_u``, ``tet_v`` (tet_count, 3, 3) where diagonal damping needs them.
 
     With ``backend.config().svd == "lanes"``: F per tet, the SIMD-lane SVD (:mod:`fem.svd_kernels`), then the
-    stresses, three launches over a (21, tet_count) scratch; else one ``ti.svd`` kernel. A Model that needs no
-    SVD (``model.tet_needs_svd`` 0) take :func:`elastic_tet_forces_invariant`; the SVD passes run only if some
-    tet needs them.
+    stresses, three launches over a (21, tet_count) scratch; else one ``ti.svd`` kernel. Tets that need no
+    SVD (``model.tet_needs_svd`` 0) take :func:`elastic_tet_forces_invariant`, and with lanes the stable
+    neo-Hookean ones (``model.tet_lanes``) take :mod:`fem.snh_lane_kernels` instead, whose corner forces go to
+    ``model.lanes.force``: read the vertex forces with :func:`elastic_vertex_forces`. Each pass runs only if
+    some tet takes it.
     """
     if backend.config().svd != "lanes":
         elastic_tet_forces_scalar(model, control, x, tet_u, tet_v, tet_force)
@@ -219,8 +224,26 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
         deformation_gradients(model, control, x, svd)
         sv.signed_svd_scratch(svd)
         elastic_tet_forces_from_svd(model, control, svd, tet_u, tet_v, tet_force)
-    if model.has_invariant_tets:
+    if model.has_scalar_invariant_tets:
         elastic_tet_forces_invariant(model, control, x, tet_force)
+    if model.lanes is not None:
+        lk.corner_forces(model, control, x)
+
+
+def elastic_vertex_forces(model, control, x, tet_u, tet_v, tet_force, out) -> None:
+    """Elastic forces [N] of every vertex at positions ``x`` into ``out`` (vertex_count, 3):
+    :func:`elastic_tet_forces`, then the gather of each tet's corners from ``tet_force`` or, for the lane
+    tets, from ``model.lanes.force``."""
+    elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force)
+    gather_elastic_vertex_forces(model, tet_force, model.lane_force, out)
+
+
+def elastic_corner_forces(model, tet_force):
+    """The corner forces [N] of the last :func:`elastic_tet_forces` call, shape (tet_count, 4, 3), float64."""
+    forces = tet_force.to_numpy().astype(np.float64)
+    if model.lanes is not None:
+        forces[model.host_tet_lanes] = model.lanes.host_forces(model.tet_count)[model.host_tet_lanes]
+    return forces
 
 
 @ti.func
@@ -277,6 +300,30 @@ def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti
         for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_entries[e]
             total += tet_force[entry // 4, entry % 4]
+        out[i] = total
+
+
+@ti.kernel
+def gather_elastic_vertex_forces(model: ti.template(), tet_force: ti.template(),
+                                 lane_force: ti.types.ndarray(ndim=1), out: ti.template()):
+    """:func:`gather_vertex_forces` for the elastic pass: each vertex's corners of non-lane tets from
+    ``tet_force``, then those of lane tets (``model.tet_lanes``, after ``model.vertex_incidence_split``) from
+    the flat ``lane_force`` of :mod:`fem.snh_lane_kernels` (entry e at 3 e).
+
+    Every elastic gather of every arena is this one kernel, lane tets or not: Taichi compiles with fast math,
+    and two kernels that add the same terms in the same order can still round differently (measured: this
+    kernel and :func:`gather_vertex_forces` differ in the last bits on an arena without lane tets), so one
+    code path keeps a body's bits the same in any arena."""
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        total = ti.Vector([0.0, 0.0, 0.0])
+        split = model.vertex_incidence_split[i]
+        for e in range(model.vertex_incidence_offsets[i], split):
+            entry = model.vertex_incidence_entries[e]
+            total += tet_force[entry // 4, entry % 4]
+        for e in range(split, model.vertex_incidence_offsets[i + 1]):
+            entry = model.vertex_incidence_entries[e]
+            total += ti.Vector([lane_force[3 * entry + d] for d in ti.static(range(3))])
         out[i] = total
 
 

@@ -17,6 +17,7 @@ import taichi as ti
 
 from . import backend
 from . import force_kernels as fk
+from . import snh_lane_kernels as lk
 from . import transfer_kernels as tk
 from .materials import Material
 from .mesh import TetMesh, determinants
@@ -183,7 +184,12 @@ class Model:
         self.host_tet_needs_svd = (np.isin(self.host_material_kind, (0, 1))
                                    | ((self.host_damping > 0.0) & (self.host_damping_model == 0)))
         self.needs_svd = bool(self.host_tet_needs_svd.any())
+        #: Per tet: whether its elastic forces come from the SIMD lanes (:mod:`fem.snh_lane_kernels`: stable
+        #: neo-Hookean tets that need no SVD, on the CPU), again per tet so a body takes the same path in any
+        #: arena. The other tets that need no SVD take the scalar invariant pass.
+        self.host_tet_lanes = lk.host_lane_tets(self.host_material_kind, self.host_tet_needs_svd)
         self.has_invariant_tets = not bool(self.host_tet_needs_svd.all())
+        self.has_scalar_invariant_tets = bool((~self.host_tet_needs_svd & ~self.host_tet_lanes).any())
         self.host_body_vertex_start = np.array([b.vertex_start for b in rows], np.int32)
         self.host_body_vertex_count = np.array([b.vertex_count for b in rows], np.int32)
         self.host_body_tet_start = np.array([b.tet_start for b in rows], np.int32)
@@ -197,6 +203,15 @@ class Model:
             entries.append(ent.astype(np.int64) + 4 * row.tet_start)
         self.host_incidence_offsets = np.append(np.concatenate(offsets), 4 * t0).astype(np.int32)
         self.host_incidence_entries = np.concatenate(entries).astype(np.int32)
+        # Each vertex's entries of non-lane tets first, then those of lane tets (each part in incidence order), so
+        # the elastic gather reads the two force buffers in two plain loops: a per-entry branch between them
+        # took 7.2 against 3.0 ms at 1M tets. Lanes are a property of a body's own tets, so the order, and
+        # the bits, are the same whatever shares the arena.
+        entry_vertex = np.repeat(np.arange(v0), np.diff(self.host_incidence_offsets))
+        entry_lanes = self.host_tet_lanes[self.host_incidence_entries // 4]
+        self.host_incidence_entries = self.host_incidence_entries[np.lexsort((entry_lanes, entry_vertex))]
+        self.host_incidence_split = (self.host_incidence_offsets[:-1]
+                                     + np.bincount(entry_vertex[~entry_lanes], minlength=v0)).astype(np.int32)
         chunk_start, chunk_end, body_chunk = _chunk_table(self.host_body_vertex_start,
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
@@ -213,9 +228,11 @@ class Model:
         self.vertex_body = ti.field(ti.i32, V)
         self.vertex_incidence_offsets = ti.field(ti.i32, V + 1)
         self.vertex_incidence_entries = ti.field(ti.i32, 4 * T)
+        self.vertex_incidence_split = ti.field(ti.i32, V)
         self.tet_indices = ti.Vector.field(4, ti.i32, T)
         self.tet_body = ti.field(ti.i32, T)
         self.tet_needs_svd = ti.field(ti.i32, T)
+        self.tet_lanes = ti.field(ti.i32, T)
         self.tet_rest_inverse = ti.Matrix.field(3, 3, float, T)
         self.tet_rest_volume = ti.field(float, T)
         self.tet_material_kind = ti.field(ti.i32, T)
@@ -233,9 +250,16 @@ class Model:
         self.vertex_body.from_numpy(self.host_vertex_body)
         self.vertex_incidence_offsets.from_numpy(self.host_incidence_offsets)
         self.vertex_incidence_entries.from_numpy(self.host_incidence_entries)
+        self.vertex_incidence_split.from_numpy(self.host_incidence_split)
         self.tet_indices.from_numpy(self.host_tets)
         self.tet_body.from_numpy(self.host_tet_body)
         self.tet_needs_svd.from_numpy(self.host_tet_needs_svd.astype(np.int32))
+        self.tet_lanes.from_numpy(self.host_tet_lanes.astype(np.int32))
+        #: The lane arrays (:class:`fem.snh_lane_kernels.ModelLanes`), or None where no tet takes the lanes.
+        self.lanes = (lk.ModelLanes(self.host_tets, self.host_material_parameters, self.host_tet_lanes, V)
+                      if self.host_tet_lanes.any() else None)
+        #: The lane corner forces the elastic gather reads (a 3-element stand-in where there are no lanes).
+        self.lane_force = self.lanes.force if self.lanes is not None else ti.ndarray(backend.real, 3)
         self.tet_rest_inverse.from_numpy(backend.to_real(self.host_rest_inverse))
         self.tet_rest_volume.from_numpy(backend.to_real(self.host_rest_volume))
         self.tet_material_kind.from_numpy(self.host_material_kind)
@@ -330,7 +354,8 @@ class Control:
 
     Derived from the rest stretch whenever it is set (:func:`fem.force_kernels.tet_constants`), per tet:
     tet_shape B = Dm^-1 Fp^-1 (tet_count, 3, 3) [1/m], tet_volume V0 det Fp [m^3] and
-    tet_damping_coefficients (2 k_R mu, k_R lam) V0 det Fp (tet_count, 2) [Pa s m^3].
+    tet_damping_coefficients (2 k_R mu, k_R lam) V0 det Fp (tet_count, 2) [Pa s m^3]; and where the Model has
+    SIMD-lane tets, flat copies of B and V0' in ``lanes`` (:class:`fem.snh_lane_kernels.ControlLanes`).
     """
 
     def __init__(self, model: Model):
@@ -346,6 +371,8 @@ class Control:
         self.vertex_target_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.vertex_target_stiffness = ti.field(float, model.vertex_count)
         self.vertex_target_damping = ti.field(float, model.vertex_count)
+        #: B and V0' for the SIMD lanes (:class:`fem.snh_lane_kernels.ControlLanes`), or None.
+        self.lanes = lk.ControlLanes(model.lanes) if model.lanes is not None else None
         self.reset()
 
     def reset(self) -> None:
@@ -363,7 +390,7 @@ class Control:
         self.body_acceleration.fill(0.0)
         eye = np.broadcast_to(np.eye(3), (model.tet_count, 3, 3)).copy()
         self.tet_rest_stretch_inverse.from_numpy(backend.to_real(eye))
-        fk.tet_constants(model, self)
+        self._derive_tet_constants()
 
     def pin(self, vertex_indices, *, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make arena vertices kinematic, moving at ``velocity`` [m/s] (one (3,) or (k, 3))."""
@@ -392,7 +419,12 @@ class Control:
         if (determinants(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
         tk.upload_matrices(backend.to_real(values), self.tet_rest_stretch_inverse, self.model.serial_tets)
+        self._derive_tet_constants()
+
+    def _derive_tet_constants(self) -> None:
         fk.tet_constants(self.model, self)
+        if self.lanes is not None:
+            self.lanes.update(self.model, self)
 
     def set_targets(self, *, positions=None, velocities=None, stiffness=None, damping=None) -> None:
         """Target springs: positions [m] and velocities [m/s] (vertex_count, 3); stiffness [1/s^2] and

@@ -260,7 +260,7 @@ class Solver:
     def tet_corner_forces(self, state: State, control: Control) -> np.ndarray:
         """Elastic force of every tet on each of its 4 corners [N], shape (tet_count, 4, 3)."""
         self._elastic(control, state.x)
-        return self._tet_force.to_numpy().astype(np.float64)
+        return fk.elastic_corner_forces(self.model, self._tet_force)
 
     def damping_forces(self, state: State, control: Control) -> np.ndarray:
         """Damping forces D(x) v [N] at ``state``, shape (vertex_count, 3)."""
@@ -307,8 +307,7 @@ class Solver:
     # -- internals ----------------------------------------------------------------------------------------
 
     def _elastic(self, control: Control, x) -> None:
-        fk.elastic_tet_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_force)
-        fk.gather_vertex_forces(self.model, self._tet_force, self._force)
+        fk.elastic_vertex_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_force, self._force)
 
     def _apply(self, control: Control, x, vector, h: float, out, *, filtered: bool = True) -> None:
         fk.damping_tet_forces(self.model, control, x, vector, self._tet_u, self._tet_v,

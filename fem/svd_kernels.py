@@ -29,6 +29,7 @@ the input matrices A (row-major) and receive U, rows 9-17 receive V, rows 18-20 
 ndarray, not a field, so the kernel compiles once per precision rather than once per Model.
 """
 
+import contextlib
 import math
 
 import taichi as ti
@@ -249,19 +250,27 @@ def scratch(matrix_count: int):
     return svd
 
 
-def signed_svd_scratch(svd) -> None:
-    """In place on a :func:`scratch`: the matrices in rows 0-8 become U (rows 0-8), V (9-17), sigma (18-20).
+@contextlib.contextmanager
+def vector_lanes():
+    """Compile the kernels launched inside with ``real_matrix_scalarize`` off, so a ``ti.Vector`` lane value
+    is one LLVM vector.
 
     Taichi 1.7 lowers matrices to scalars unless ``real_matrix_scalarize`` is off, and that switch is
     process-wide at ``ti.init``, where it breaks other kernels (whole-vector field access). It is read when a
-    kernel compiles and is part of the offline-cache key, so it is switched off only around this launch;
+    kernel compiles and is part of the offline-cache key, so it is switched off only around lane launches;
     every other kernel compiles with the default.
     """
-    precision = backend.config().precision
     cfg = ti.lang.impl.current_cfg()
     saved = cfg.real_matrix_scalarize
     cfg.real_matrix_scalarize = False
     try:
-        svd_lanes(svd, lane_width(precision), sweeps(precision), _tiny(precision))
+        yield
     finally:
         cfg.real_matrix_scalarize = saved
+
+
+def signed_svd_scratch(svd) -> None:
+    """In place on a :func:`scratch`: the matrices in rows 0-8 become U (rows 0-8), V (9-17), sigma (18-20)."""
+    precision = backend.config().precision
+    with vector_lanes():
+        svd_lanes(svd, lane_width(precision), sweeps(precision), _tiny(precision))

@@ -40,3 +40,12 @@ def copy_vectors(source: ti.template(), out: ti.template(), serial: ti.template(
     ti.loop_config(serialize=serial)
     for i in range(out.shape[0]):
         out[i] = source[i]
+
+
+@ti.kernel
+def pack_vectors(source: ti.template(), out: ti.types.ndarray(ndim=1), serial: ti.template()):
+    """out[3 i + d] = source[i][d] for a 3-vector field: the flat layout of the SIMD-lane kernels."""
+    ti.loop_config(serialize=serial)
+    for i in range(source.shape[0]):
+        for d in ti.static(range(3)):
+            out[3 * i + d] = source[i][d]

@@ -1,0 +1,169 @@
+"""The stable neo-Hookean corner forces on SIMD lanes (fem.snh_lane_kernels) against the float64 numpy oracle
+(fem.materials.first_piola through the signed SVD), in float64 (this process) and float32 (a subprocess:
+Taichi's precision is per process).
+
+The arena mixes every path of the elastic pass: stable neo-Hookean without damping and with Green damping
+(lanes), with diagonal damping (SVD frame, so the SVD pass), the extrapolated neo-Hookean (the scalar
+invariant pass) and corotated (SVD), deformed at random with some tets inverted, with tet counts that are not
+whole lane blocks. Checked: which tets take the lanes, corner forces against the oracle, the vertex forces as
+the sum of the corner forces, zero net force and torque per tet, and the same bits for a body alone and in the
+arena.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+#: Corner forces against the float64 oracle, relative to the largest corner force. Measured: f64 7e-16 on the
+#: lanes and 2e-15 on the other paths, f32 1.6e-7 and 5.2e-7 (the oracle on the float32-rounded positions).
+FORCE_TOLERANCE = {"f32": 1e-5, "f64": 1e-12}
+
+
+def _bodies():
+    from fem.generators import bcc_tet_mesh, box_tet_mesh
+    from fem.materials import Corotated, NeoHookeanExtrapolated, StableNeoHookean
+
+    snh = StableNeoHookean(youngs_modulus=1e5, poisson_ratio=0.45)
+    return [  # (name, mesh, material, damping, damping model, takes the lanes)
+        ("lanes", box_tet_mesh((3, 2, 3), (0.3, 0.2, 0.3)), snh, 0.0, "green", True),
+        ("corotated", bcc_tet_mesh((2, 2, 2), 0.1), Corotated(youngs_modulus=1e5, poisson_ratio=0.3), 0.0,
+         "green", False),
+        ("lanes_green", box_tet_mesh((2, 3, 3), (0.2, 0.3, 0.3)), snh, 0.01, "green", True),
+        ("snh_diagonal", box_tet_mesh((2, 2, 3), (0.2, 0.2, 0.3)), snh, 0.01, "diagonal", False),
+        ("extrapolated", box_tet_mesh((3, 3, 1), (0.3, 0.3, 0.1)),
+         NeoHookeanExtrapolated(youngs_modulus=1e5, poisson_ratio=0.3, j_threshold=0.6), 0.0, "green", False),
+    ]
+
+
+def _arena(names=None):
+    """(model, solver, state, control, bodies) with the named bodies (all by default), deformed at random
+    (the same deformation of each body whichever others share the arena), a few tets inverted."""
+    from fem.model import ModelBuilder
+    from fem.solver import Solver
+
+    bodies = [b for b in _bodies() if names is None or b[0] in names]
+    builder = ModelBuilder()
+    positions = []
+    for i, (name, mesh, material, damping, damping_model, _) in enumerate(_bodies()):
+        rng = np.random.default_rng(10 + i)
+        x = mesh.vertices * rng.uniform(0.8, 1.2, 3) + 0.02 * rng.standard_normal((mesh.vertex_count, 3))
+        flip = mesh.tets[::29]
+        x[flip[:, 0]] = 2.0 * x[flip[:, 1]] - x[flip[:, 0]]  # inversions
+        if any(b[0] == name for b in bodies):
+            builder.add_body(mesh, material, name=name, damping=damping, damping_model=damping_model)
+            positions.append(x)
+    model = builder.finalize()
+    state, control = model.state(), model.control()
+    state.set(positions=np.concatenate(positions))
+    return model, Solver(model), state, control, bodies
+
+
+def _oracle(model, x):
+    """float64 corner forces (tet_count, 4, 3) [N]: G = -V0 P(F) B^T, P from fem.materials.first_piola."""
+    from fem.materials import first_piola
+
+    tets = model.host_tets
+    Ds = np.stack([x[tets[:, k]] - x[tets[:, 0]] for k in (1, 2, 3)], axis=2)
+    F = Ds @ model.host_rest_inverse
+    out = np.zeros((model.tet_count, 4, 3))
+    for b in model.bodies:
+        ts = slice(b.tet_start, b.tet_start + b.tet_count)
+        P = first_piola(b.material, F[ts])
+        G = -model.host_rest_volume[ts, None, None] * P @ model.host_rest_inverse[ts].transpose(0, 2, 1)
+        out[ts, 1:] = G.transpose(0, 2, 1)
+        out[ts, 0] = -G.sum(axis=2)
+    return out
+
+
+def _results(names=None):
+    """Corner forces, vertex forces, the oracle, positions and the lane mask of an arena, as float64."""
+    model, solver, state, control, bodies = _arena(names)
+    corner = solver.tet_corner_forces(state, control)
+    vertex = solver.forces(state, control)
+    x = state.positions()
+    return corner, vertex, _oracle(model, x), x, model.host_tets, model.host_tet_lanes, model.host_tet_body
+
+
+def _check(corner, vertex, oracle, x, tets, lanes, precision):
+    scale = np.abs(oracle).max()
+    assert scale > 1.0  # a real deformation: forces of newtons, not round-off
+    assert lanes.any() and not lanes.all()
+    diff = np.abs(corner - oracle).max(axis=(1, 2)) / scale
+    assert diff[lanes].max() <= FORCE_TOLERANCE[precision], f"lane tets off by {diff[lanes].max():.2e}"
+    assert diff[~lanes].max() <= FORCE_TOLERANCE[precision], f"other tets off by {diff[~lanes].max():.2e}"
+    gathered = np.zeros_like(vertex)
+    np.add.at(gathered, tets.ravel(), corner.reshape(-1, 3))
+    assert np.abs(vertex - gathered).max() <= (1e-6 if precision == "f32" else 1e-13) * scale
+    # Each tet's forces have no net force or torque (rotation invariance of the energy).
+    net = np.abs(corner.sum(axis=1)).max()
+    torque = np.abs(np.cross(x[tets], corner).sum(axis=1)).max()
+    size = np.abs(x).max()
+    tolerance = 10.0 * FORCE_TOLERANCE[precision] * scale
+    assert net <= tolerance and torque <= tolerance * size, (net, torque)
+
+
+def test_lanes_take_the_stable_neo_hookean_tets_without_svd(taichi_f64):
+    model, *_ , bodies = _arena()
+    for i, (name, mesh, *_, takes_lanes) in enumerate(bodies):
+        mask = model.host_tet_lanes[model.host_tet_body == i]
+        assert mask.all() if takes_lanes else not mask.any(), name
+    assert model.tet_count % model.lanes.width != 0  # the last block is padded
+    assert _arena(["lanes"])[0].host_tet_lanes.all()
+    assert _arena(["corotated", "extrapolated"])[0].lanes is None
+
+
+def test_corner_and_vertex_forces_match_the_oracle_f64(taichi_f64):
+    corner, vertex, oracle, x, tets, lanes, _ = _results()
+    _check(corner, vertex, oracle, x, tets, lanes, "f64")
+
+
+#: Bodies compared alone and in the arena: one on the lanes, one beside them (whose arena alone has none).
+ALONE = ("lanes_green", "corotated")
+
+
+def test_a_body_gets_the_same_bits_alone_and_in_the_arena(taichi_f64):
+    arena = _results()
+    for name in ALONE:
+        _check_alone_and_in_arena(arena, _results([name]), name)
+
+
+def _check_alone_and_in_arena(arena, alone, name):
+    corner, vertex, _, _, tets, _, tet_body = arena
+    in_arena = tet_body == [b[0] for b in _bodies()].index(name)
+    assert np.array_equal(corner[in_arena], alone[0]), name
+    assert np.array_equal(vertex[np.unique(tets[in_arena])], alone[1]), name
+
+
+F32_SCRIPT = """
+import sys
+import numpy as np
+from fem import backend
+backend.init(precision="f32", threads=2)
+sys.path.insert(0, {tests!r})
+import test_snh_lanes as t
+arrays = list(t._results())
+for name in t.ALONE:
+    arrays += t._results([name])
+np.savez({out!r}, *arrays)
+"""
+
+
+def test_lanes_f32(tmp_path):
+    """The float32 lanes (16 per register): the same checks at single-precision tolerances."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    script = tmp_path / "f32.py"
+    script.write_text(F32_SCRIPT.format(tests=os.path.dirname(os.path.abspath(__file__)),
+                                        out=str(tmp_path / "out.npz")))
+    done = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": root})
+    assert done.returncode == 0, done.stderr
+    out = np.load(tmp_path / "out.npz")
+    arrays = [out[f"arr_{i}"] for i in range(7 * (1 + len(ALONE)))]
+    arena = arrays[:7]
+    corner, vertex, oracle, x, tets, lanes, _ = arena
+    # The oracle is float64 on the float32-rounded positions the kernels saw.
+    _check(corner, vertex, oracle, x, tets, lanes, "f32")
+    for i, name in enumerate(ALONE):
+        _check_alone_and_in_arena(arena, arrays[7 * (i + 1):7 * (i + 2)], name)
