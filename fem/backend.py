@@ -42,6 +42,12 @@ class BackendConfig:
 
 _config: BackendConfig | None = None
 
+#: Cap of Taichi's offline kernel cache [bytes] (``~/.cache/taichi/ticache``). Kernels over the arena's fields
+#: are compiled for each Model, about 1.5 MB of cache each; Taichi's default cap of 100 MB held fewer than the
+#: test suite's, so its LRU cleaning evicted what the next run needed (a small Model's first step: 17 s
+#: compiled, 2.7 s from the cache, measured). 1 GiB keeps a shot's or the suite's kernels between runs.
+OFFLINE_CACHE_BYTES = 1 << 30
+
 
 def _cheap_source_positions() -> None:
     """Make Taichi's per-AST-node source positions cheap (file, line and function, no caret drawing).
@@ -97,7 +103,7 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
         return _config
     real = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=ti.cpu if arch == "cpu" else ti.cuda, default_fp=real, default_ip=ti.i32,
-                  debug=debug, log_level=ti.WARN)
+                  debug=debug, log_level=ti.WARN, offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads or os.cpu_count() or 1
     # Taichi prints its banner to stdout; commands that emit machine-readable stdout need it elsewhere.
@@ -108,6 +114,21 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
         _cheap_source_positions()
     _config = wanted
     return _config
+
+
+def reset() -> None:
+    """Tear Taichi's runtime down (every field and ndarray made so far becomes unusable) and forget the
+    settings, so :func:`init` can run again, with any settings.
+
+    The test suite starts each test module from a fresh runtime: the offline cache's key for a kernel over
+    fields depends on what the runtime allocated before (measured: a test's Model compiled again when the test
+    ran after another one, and was found in the cache when a reset came between), so with a fresh runtime a
+    module's kernels get the same keys whichever modules ran before it, and the next run finds them cached.
+    """
+    global _config
+    if _config is not None:
+        ti.reset()
+        _config = None
 
 
 def to_real(array) -> np.ndarray:

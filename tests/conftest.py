@@ -1,12 +1,15 @@
-"""Shared fixtures. Taichi is initialised once per test process, on the CPU in float64, 2 threads."""
+"""Shared fixtures. Taichi is initialised on the CPU in float64, 2 threads, afresh for each test module."""
 
 import pytest
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def taichi_f64():
+    """A fresh Taichi runtime for the module (``fem.backend.reset``): its kernels then get the same offline
+    cache keys whatever ran before in this worker, so a second run of the suite compiles almost nothing."""
     from fem import backend
 
+    backend.reset()
     return backend.init(arch="cpu", precision="f64", threads=2)
 
 
