@@ -311,9 +311,10 @@ def gather_elastic_vertex_forces(model: ti.template(), tet_force: ti.template(),
     the flat ``lane_force`` of :mod:`fem.snh_lane_kernels` (entry e at 3 e).
 
     Every elastic gather of every arena is this one kernel, lane tets or not: Taichi compiles with fast math,
-    and two kernels that add the same terms in the same order can still round differently (measured: this
-    kernel and :func:`gather_vertex_forces` differ in the last bits on an arena without lane tets), so one
-    code path keeps a body's bits the same in any arena."""
+    and two kernels that add the same terms in the same order can still round differently (measured: a
+    variant with a per-entry branch between the buffers, and one specialised to all-lane arenas, each differed
+    in the last bits from the others), so one code path keeps a body's bits the same in any arena. On an arena
+    without lane tets it gives the bits of :func:`gather_vertex_forces` (measured, f32 and f64)."""
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         total = ti.Vector([0.0, 0.0, 0.0])
