@@ -65,8 +65,17 @@ def _cheap_source_positions() -> None:
     if ti.__version__ != (1, 7, 4) or context is None or not hasattr(context, "get_pos_info"):
         return
 
+    # The path relative to the checkout (e.g. "fem/force_kernels.py"): the positions are part of what Taichi's
+    # offline cache keys a kernel by (measured: with absolute paths the same tests run from a second checkout
+    # compiled everything again, 19.7 s against 4.2 s from the cache with relative ones).
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
     def get_pos_info(self, node):
-        return f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
+        try:
+            path = os.path.relpath(self.file, root)
+        except ValueError:  # another drive (Windows)
+            path = self.file
+        return f'File "{path}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
 
     context.get_pos_info = get_pos_info
 
