@@ -91,8 +91,8 @@ def snh_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(ndim=1)
                      parameters: ti.types.ndarray(ndim=1), force: ti.types.ndarray(ndim=1),
                      width: ti.template()):
     """Corner forces of every padded tet into ``force`` (layouts in the module docstring), ``width`` tets per
-    loop item; compile it with ``real_matrix_scalarize`` off (:func:`corner_forces`). Always parallel, like the
-    lane SVD: a serialized loop compiles to different code."""
+    loop item; compile it with ``real_matrix_scalarize`` off (:func:`corner_forces`). Always parallel, in every
+    arena, like the lane SVD (whose serialized loop compiled to code that rounded differently)."""
     for block in range(volume.shape[0] // width):
         base = block * width
         idx = [[tets[(base + l) * 4 + k] for l in ti.static(range(width))] for k in ti.static(range(4))]
