@@ -10,7 +10,8 @@ Contenders, each in its own process (Taichi's precision is per process); a missi
 
 - ours: ``fem.force_kernels.elastic_vertex_forces`` + a symplectic Euler kernel, for ``StableNeoHookean``
   and ``Corotated`` (Irving 2004), on whichever path ``elastic_tet_forces`` takes (the signed SVD of
-  ``fem.backend``; for SNH no SVD, on the CPU the SIMD lanes of ``fem.snh_lane_kernels``);
+  ``fem.backend``; for SNH no SVD, on the CPU the SIMD lanes of ``fem.snh_lane_kernels``; for corotated, on
+  the CPU, F, the lane SVD and the stresses fused on lanes, ``fem.corotated_lane_kernels``);
 - numpy: a vectorised twin written here, one thread (F-form SNH, ``np.linalg.svd`` for corotated,
   ``np.bincount`` scatter);
 - Newton ``SolverSemiImplicit`` on Warp's CPU device (one thread), ``add_soft_mesh`` on the same vertices and
@@ -175,9 +176,12 @@ def _worker_ours(args):
                 rows.append({"contender": "ours", "material": material_label, "size": size,
                              "tets": model.tet_count, "vertices": model.vertex_count, "threads": args.threads,
                              "precision": args.precision,
-                             # a Model whose materials need no SVD may skip it (fem.force_kernels, newer trees)
+                             # a Model whose materials need no SVD may skip it (fem.force_kernels, newer trees);
+                             # on newer trees still, corotated tets take the SVD fused on lanes (fem.lanes)
                              "svd": ("lanes" if getattr(model, "lanes", None) is not None else "none")
-                             if not getattr(model, "needs_svd", True) else config.svd, **timing})
+                             if not getattr(model, "needs_svd", True) else
+                             "fused lanes" if getattr(model, "lanes", None) is not None else config.svd,
+                             **timing})
                 print(f"  ours {material_label} {size}: {timing['s'] * 1e3:.2f} ms/substep", file=sys.stderr,
                       flush=True)
     _emit(rows)
@@ -559,9 +563,11 @@ def _report(args, rows, status, ceilings, check_lines, check, load_before, load_
           f"{FLOPS_PER_TET['svd']} with an SVD, {FLOPS_PER_TET['snh']} for SNH (which needs none).")
     print(f"\nCorrectness, {CHECK_STEPS} substeps on the {CHECK_SIZE} mesh from the same start:")
     print("\n".join(check_lines))
+    ours_svd = sorted({r["svd"] for r in rows if r["contender"] == "ours" and r["material"] == "svd"})
     print("\n[1] Irving 2004 corotated, P_hat = 2 mu (sigma - 1) + lam tr(sigma - 1): the volume term is linear in "
           "the stretches, not fixed-corotated's lam (J - 1) J F^-T (Stomakhin 2012) that perf-baselines.md "
-          "section 2 timed; same SVD, different stress.")
+          f"section 2 timed; same SVD, different stress. Ours took the SVD as: {', '.join(ours_svd) or '-'} "
+          "(fused lanes: F, SVD, stresses and corner forces in one SIMD-lane pass, fem.corotated_lane_kernels).")
     ours_snh = sorted({r["svd"] for r in rows if r["contender"] == "ours" and r["material"] == "snh"})
     how = {(): "(not run)", ("none",): "without an SVD (F-form)",
            ("lanes",): "without an SVD (F-form), on SIMD lanes (fem.snh_lane_kernels)"}.get(

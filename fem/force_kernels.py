@@ -18,11 +18,13 @@ The per-tet constants that depend only on the Model and the rest state, B, V0' a
 set), so the passes of a substep (two elastic, a dozen or more damping products) read 44 bytes per tet of
 them instead of recomputing them from 92.
 
-The SVD is ``ti.svd`` per tet, or on the CPU by default the SIMD-lane SVD of :mod:`fem.svd_kernels` in its
-own pass over a per-tet scratch (``backend.init(svd=...)``); both follow :func:`fem.svd.signed_svd`.
-A tet that needs no SVD (``Model.tet_needs_svd`` 0: a neo-Hookean kind 2 or 3 without diagonal damping)
-takes a fused pass instead, in every arena: F, P = a F + b cof(F) from I_C and J, corner forces; the SVD
-passes run only if some tet needs them (``Model.needs_svd``) and write only those tets.
+The SVD is ``ti.svd`` per tet, or on the CPU by default (``backend.init(svd=...)``) the SIMD-lane SVD of
+:mod:`fem.svd_kernels`: fused with the stresses for the corotated tets without diagonal damping
+(:mod:`fem.lanes`), in its own pass over a per-tet scratch for the tets with diagonal damping and for the
+energies; all follow :func:`fem.svd.signed_svd`. A tet that needs no SVD (``Model.tet_needs_svd`` 0: a
+neo-Hookean kind 2 or 3 without diagonal damping) takes a pass from I_C and J instead, in every arena:
+F, P = a F + b cof(F), corner forces (on lanes for kind 2 on the CPU). Each pass runs only if some tet takes
+it, and writes only those tets.
 """
 
 
@@ -30,7 +32,7 @@ import numpy as np
 import taichi as ti
 
 from . import backend
-from . import snh_lane_kernels as lk
+from . import lanes as lk
 from . import svd_kernels as sv
 from .material_kernels import (energy_density, invariant_energy_density, invariant_stress_coefficients,
                                principal_stress)
@@ -186,10 +188,11 @@ def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.te
 @ti.kernel
 def elastic_tet_forces_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                                 tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
-    """Elastic corner forces of the tets that need the SVD, from the U, sigma, V of the lane scratch ``svd``."""
+    """Elastic corner forces of the tets that need the SVD and take no lanes, from the U, sigma, V of the lane
+    scratch ``svd``."""
     ti.loop_config(serialize=model.serial_tets)
     for t in range(model.tet_count):
-        if model.tet_needs_svd[t] != 0:
+        if model.tet_needs_svd[t] != 0 and model.tet_lanes[t] == 0:
             U, sigma, V = _svd_read(svd, t)
             _elastic_corner_forces(model, control, t, _shape_matrix(model, control, t), U, sigma, V, tet_u,
                                    tet_v, tet_force)
@@ -209,17 +212,17 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     """SVD and elastic corner forces of every tet at positions ``x`` into ``tet_force`` (tet_count, 4) [N];
     keeps U, V in ``tet_u``, ``tet_v`` (tet_count, 3, 3) where diagonal damping needs them.
 
-    With ``backend.config().svd == "lanes"``: F per tet, the SIMD-lane SVD (:mod:`fem.svd_kernels`), then the
-    stresses, three launches over a (21, tet_count) scratch; else one ``ti.svd`` kernel. Tets that need no
-    SVD (``model.tet_needs_svd`` 0) take :func:`elastic_tet_forces_invariant`, and with lanes the stable
-    neo-Hookean ones (``model.tet_lanes``) take :mod:`fem.snh_lane_kernels` instead, whose corner forces go to
-    ``model.lanes.force``: read the vertex forces with :func:`elastic_vertex_forces`. Each pass runs only if
-    some tet takes it.
+    With ``backend.config().svd == "lanes"``, per tet (``model.tet_lanes``): the lane tets (:mod:`fem.lanes`:
+    stable neo-Hookean without an SVD, corotated without diagonal damping) write their corner forces to
+    ``model.lanes.force`` instead, so read the vertex forces with :func:`elastic_vertex_forces`; the other tets
+    that need the SVD take F, the SIMD-lane SVD (:mod:`fem.svd_kernels`) and the stresses, three launches over
+    a (21, tet_count) scratch; those that need none :func:`elastic_tet_forces_invariant`. Else one ``ti.svd``
+    kernel. Each pass runs only if some tet takes it.
     """
     if backend.config().svd != "lanes":
         elastic_tet_forces_scalar(model, control, x, tet_u, tet_v, tet_force)
         return
-    if model.needs_svd:
+    if model.has_scratch_svd_tets:
         svd = _lane_scratch(model)
         deformation_gradients(model, control, x, svd)
         sv.signed_svd_scratch(svd)
@@ -242,7 +245,8 @@ def elastic_corner_forces(model, tet_force):
     """The corner forces [N] of the last :func:`elastic_tet_forces` call, shape (tet_count, 4, 3), float64."""
     forces = tet_force.to_numpy().astype(np.float64)
     if model.lanes is not None:
-        forces[model.host_tet_lanes] = model.lanes.host_forces(model.tet_count)[model.host_tet_lanes]
+        tets, lane_forces = model.lanes.host_forces()
+        forces[tets] = lane_forces
     return forces
 
 
@@ -308,7 +312,7 @@ def gather_elastic_vertex_forces(model: ti.template(), tet_force: ti.template(),
                                  lane_force: ti.types.ndarray(ndim=1), out: ti.template()):
     """:func:`gather_vertex_forces` for the elastic pass: each vertex's corners of non-lane tets from
     ``tet_force``, then those of lane tets (``model.tet_lanes``, after ``model.vertex_incidence_split``) from
-    the flat ``lane_force`` of :mod:`fem.snh_lane_kernels` (entry e at 3 e).
+    the flat ``lane_force`` of :mod:`fem.lanes` (the corner at lane entry e, slot * 4 + corner, at 3 e).
 
     Every elastic gather of every arena is this one kernel, lane tets or not: Taichi compiles with fast math,
     and two kernels that add the same terms in the same order can still round differently (measured: a
@@ -323,7 +327,7 @@ def gather_elastic_vertex_forces(model: ti.template(), tet_force: ti.template(),
             entry = model.vertex_incidence_entries[e]
             total += tet_force[entry // 4, entry % 4]
         for e in range(split, model.vertex_incidence_offsets[i + 1]):
-            entry = model.vertex_incidence_entries[e]
+            entry = model.vertex_incidence_lane_entries[e]
             total += ti.Vector([lane_force[3 * entry + d] for d in ti.static(range(3))])
         out[i] = total
 

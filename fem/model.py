@@ -17,7 +17,7 @@ import taichi as ti
 
 from . import backend
 from . import force_kernels as fk
-from . import snh_lane_kernels as lk
+from . import lanes
 from . import transfer_kernels as tk
 from .materials import Material
 from .mesh import TetMesh, determinants
@@ -184,12 +184,18 @@ class Model:
         self.host_tet_needs_svd = (np.isin(self.host_material_kind, (0, 1))
                                    | ((self.host_damping > 0.0) & (self.host_damping_model == 0)))
         self.needs_svd = bool(self.host_tet_needs_svd.any())
-        #: Per tet: whether its elastic forces come from the SIMD lanes (:mod:`fem.snh_lane_kernels`: stable
-        #: neo-Hookean tets that need no SVD, on the CPU), again per tet so a body takes the same path in any
-        #: arena. The other tets that need no SVD take the scalar invariant pass.
-        self.host_tet_lanes = lk.host_lane_tets(self.host_material_kind, self.host_tet_needs_svd)
+        #: Per tet: whether its elastic forces come from the SIMD lanes (:mod:`fem.lanes`: stable neo-Hookean
+        #: tets that need no SVD, and corotated tets without diagonal damping, on the CPU), again per tet so a
+        #: body takes the same path in any arena. The other tets that need no SVD take the scalar invariant
+        #: pass, the other tets that need it the scratch SVD passes.
+        diagonal = (self.host_damping > 0.0) & (self.host_damping_model == 0)
+        snh_lanes, corotated_lanes = lanes.host_lane_paths(self.host_material_kind, self.host_tet_needs_svd,
+                                                           diagonal)
+        self.host_tet_lanes = snh_lanes | corotated_lanes
         self.has_invariant_tets = not bool(self.host_tet_needs_svd.all())
         self.has_scalar_invariant_tets = bool((~self.host_tet_needs_svd & ~self.host_tet_lanes).any())
+        #: Whether some tet takes the scratch SVD passes of :func:`fem.force_kernels.elastic_tet_forces`.
+        self.has_scratch_svd_tets = bool((self.host_tet_needs_svd & ~self.host_tet_lanes).any())
         self.host_body_vertex_start = np.array([b.vertex_start for b in rows], np.int32)
         self.host_body_vertex_count = np.array([b.vertex_count for b in rows], np.int32)
         self.host_body_tet_start = np.array([b.tet_start for b in rows], np.int32)
@@ -212,6 +218,15 @@ class Model:
         self.host_incidence_entries = self.host_incidence_entries[np.lexsort((entry_lanes, entry_vertex))]
         self.host_incidence_split = (self.host_incidence_offsets[:-1]
                                      + np.bincount(entry_vertex[~entry_lanes], minlength=v0)).astype(np.int32)
+        #: The lane arrays (:class:`fem.lanes.ModelLanes`), or None where no tet takes the lanes.
+        self.lanes = (lanes.ModelLanes(self.host_tets, self.host_material_parameters, self.host_material_kind,
+                                       snh_lanes, corotated_lanes, v0) if self.host_tet_lanes.any() else None)
+        # The lane part of each vertex's list, as slot * 4 + corner: where the gather finds it in the lane buffer.
+        self.host_incidence_lane_entries = np.zeros(1, np.int32)
+        if self.lanes is not None:
+            slot = self.lanes.host_tet_slot[self.host_incidence_entries // 4]
+            self.host_incidence_lane_entries = np.where(slot >= 0, 4 * slot + self.host_incidence_entries % 4,
+                                                        -1).astype(np.int32)
         chunk_start, chunk_end, body_chunk = _chunk_table(self.host_body_vertex_start,
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
@@ -229,6 +244,7 @@ class Model:
         self.vertex_incidence_offsets = ti.field(ti.i32, V + 1)
         self.vertex_incidence_entries = ti.field(ti.i32, 4 * T)
         self.vertex_incidence_split = ti.field(ti.i32, V)
+        self.vertex_incidence_lane_entries = ti.field(ti.i32, len(self.host_incidence_lane_entries))
         self.tet_indices = ti.Vector.field(4, ti.i32, T)
         self.tet_body = ti.field(ti.i32, T)
         self.tet_needs_svd = ti.field(ti.i32, T)
@@ -251,13 +267,11 @@ class Model:
         self.vertex_incidence_offsets.from_numpy(self.host_incidence_offsets)
         self.vertex_incidence_entries.from_numpy(self.host_incidence_entries)
         self.vertex_incidence_split.from_numpy(self.host_incidence_split)
+        self.vertex_incidence_lane_entries.from_numpy(self.host_incidence_lane_entries)
         self.tet_indices.from_numpy(self.host_tets)
         self.tet_body.from_numpy(self.host_tet_body)
         self.tet_needs_svd.from_numpy(self.host_tet_needs_svd.astype(np.int32))
         self.tet_lanes.from_numpy(self.host_tet_lanes.astype(np.int32))
-        #: The lane arrays (:class:`fem.snh_lane_kernels.ModelLanes`), or None where no tet takes the lanes.
-        self.lanes = (lk.ModelLanes(self.host_tets, self.host_material_parameters, self.host_tet_lanes, V)
-                      if self.host_tet_lanes.any() else None)
         #: The lane corner forces the elastic gather reads (a 3-element stand-in where there are no lanes).
         self.lane_force = self.lanes.force if self.lanes is not None else ti.ndarray(backend.real, 3)
         self.tet_rest_inverse.from_numpy(backend.to_real(self.host_rest_inverse))
@@ -355,7 +369,7 @@ class Control:
     Derived from the rest stretch whenever it is set (:func:`fem.force_kernels.tet_constants`), per tet:
     tet_shape B = Dm^-1 Fp^-1 (tet_count, 3, 3) [1/m], tet_volume V0 det Fp [m^3] and
     tet_damping_coefficients (2 k_R mu, k_R lam) V0 det Fp (tet_count, 2) [Pa s m^3]; and where the Model has
-    SIMD-lane tets, flat copies of B and V0' in ``lanes`` (:class:`fem.snh_lane_kernels.ControlLanes`).
+    SIMD-lane tets, flat copies of B and V0' in ``lanes`` (:class:`fem.lanes.ControlLanes`).
     """
 
     def __init__(self, model: Model):
@@ -371,8 +385,8 @@ class Control:
         self.vertex_target_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.vertex_target_stiffness = ti.field(float, model.vertex_count)
         self.vertex_target_damping = ti.field(float, model.vertex_count)
-        #: B and V0' for the SIMD lanes (:class:`fem.snh_lane_kernels.ControlLanes`), or None.
-        self.lanes = lk.ControlLanes(model.lanes) if model.lanes is not None else None
+        #: B and V0' for the SIMD lanes (:class:`fem.lanes.ControlLanes`), or None.
+        self.lanes = lanes.ControlLanes(model.lanes) if model.lanes is not None else None
         self.reset()
 
     def reset(self) -> None:

@@ -38,8 +38,7 @@ from . import backend
 
 #: gamma = cot^2(pi/8): below it the approximate half angle is used, above it the fixed pi/4 rotation.
 _GAMMA = 3.0 + 2.0 * math.sqrt(2.0)
-_COS_PI_8 = math.cos(math.pi / 8.0)
-_SIN_PI_8 = math.sin(math.pi / 8.0)
+_COS_PI_4 = math.cos(math.pi / 4.0)
 
 #: Rows of the scratch field.
 ROW_U = 0
@@ -63,7 +62,7 @@ def sweeps(precision: str) -> int:
     return 6 if precision == "f32" else 8
 
 
-def _tiny(precision: str) -> float:
+def tiny(precision: str) -> float:
     """A floor for lengths whose square is still a normal number (1e-18 in f32, 1e-150 in f64): it keeps every
     rsqrt finite, zero matrices included. Matrices with entries below about 1e-9 (f32) lose accuracy, never
     finiteness."""
@@ -87,11 +86,13 @@ def _jacobi(app, aqq, apq, apr, aqr, vp0, vp1, vp2, vq0, vq1, vq2, tiny):
     ch = 2.0 * (app - aqq)
     sh = apq
     small = _GAMMA * sh * sh < ch * ch  # the approximate half angle is good here; else the pi/4 rotation
-    w = _rsqrt(ti.max(ch * ch + sh * sh, tiny * tiny))
-    ch = ti.select(small, w * ch, _COS_PI_8)
-    sh = ti.select(small, w * sh, _SIN_PI_8)
-    c = ch * ch - sh * sh
-    s = 2.0 * ch * sh
+    # (c, s) = (ch^2 - sh^2, 2 ch sh) / (ch^2 + sh^2): the double angle of the normalised half angle, with one
+    # division instead of a square root and a division (measured: they were a third of the fused pass).
+    ch2 = ch * ch
+    sh2 = sh * sh
+    w = 1.0 / ti.max(ch2 + sh2, tiny * tiny)
+    c = ti.select(small, w * (ch2 - sh2), _COS_PI_4)
+    s = ti.select(small, w * (2.0 * ch * sh), _COS_PI_4)
     cc = c * c
     ss = s * s
     cs = c * s
@@ -115,10 +116,10 @@ def _qr_rotation(a1, a2, tiny):
     # ch and sh trade places instead of cancelling in rho + a1.
     ch_n = ti.select(negative, sh, ch)
     sh_n = ti.select(negative, ch, sh)
-    w = _rsqrt(ch_n * ch_n + sh_n * sh_n)
-    ch_n = w * ch_n
-    sh_n = w * sh_n
-    return ch_n * ch_n - sh_n * sh_n, 2.0 * ch_n * sh_n
+    ch2 = ch_n * ch_n
+    sh2 = sh_n * sh_n
+    w = 1.0 / (ch2 + sh2)
+    return w * (ch2 - sh2), w * (2.0 * ch_n * sh_n)
 
 
 @ti.func
@@ -273,4 +274,4 @@ def signed_svd_scratch(svd) -> None:
     """In place on a :func:`scratch`: the matrices in rows 0-8 become U (rows 0-8), V (9-17), sigma (18-20)."""
     precision = backend.config().precision
     with vector_lanes():
-        svd_lanes(svd, lane_width(precision), sweeps(precision), _tiny(precision))
+        svd_lanes(svd, lane_width(precision), sweeps(precision), tiny(precision))

@@ -1,13 +1,14 @@
-"""The stable neo-Hookean corner forces on SIMD lanes (fem.snh_lane_kernels) against the float64 numpy oracle
+"""The elastic corner forces on SIMD lanes (fem.lanes: stable neo-Hookean in fem.snh_lane_kernels, corotated
+and spline-hardening corotated in fem.corotated_lane_kernels) against the float64 numpy oracle
 (fem.materials.first_piola through the signed SVD), in float64 (this process) and float32 (a subprocess:
 Taichi's precision is per process).
 
-The arena mixes every path of the elastic pass: stable neo-Hookean without damping and with Green damping
-(lanes), with diagonal damping (SVD frame, so the SVD pass), the extrapolated neo-Hookean (the scalar
-invariant pass) and corotated (SVD), deformed at random with some tets inverted, with tet counts that are not
-whole lane blocks. Checked: which tets take the lanes, corner forces against the oracle, the vertex forces as
-the sum of the corner forces, zero net force and torque per tet, and the same bits for a body alone and in the
-arena.
+The arena mixes every path of the elastic pass: stable neo-Hookean without damping and with Green damping,
+corotated and spline-hardening corotated (lanes), stable neo-Hookean and corotated with diagonal damping (SVD
+frame, so the scratch SVD passes), the extrapolated neo-Hookean (the scalar invariant pass), deformed at
+random with some tets inverted, with tet counts that are not whole lane blocks. Checked: which tets take the
+lanes, corner forces against the oracle, the vertex forces as the sum of the corner forces, zero net force
+and torque per tet, and the same bits for a body alone and in the arena.
 """
 
 import os
@@ -16,20 +17,26 @@ import sys
 
 import numpy as np
 
-#: Corner forces against the float64 oracle, relative to the largest corner force. Measured: f64 7e-16 on the
-#: lanes and 2e-15 on the other paths, f32 1.6e-7 and 5.2e-7 (the oracle on the float32-rounded positions).
+#: Corner forces against the float64 oracle, relative to the largest corner force of the tet's body. Measured:
+#: f64 up to 2.5e-15 on the lanes and 1.9e-15 on the other paths, f32 7.5e-7 and 9.2e-7 (the oracle on the
+#: float32-rounded positions).
 FORCE_TOLERANCE = {"f32": 1e-5, "f64": 1e-12}
 
 
 def _bodies():
     from fem.generators import bcc_tet_mesh, box_tet_mesh
-    from fem.materials import Corotated, NeoHookeanExtrapolated, StableNeoHookean
+    from fem.materials import Corotated, HardeningCorotated, NeoHookeanExtrapolated, StableNeoHookean
 
     snh = StableNeoHookean(youngs_modulus=1e5, poisson_ratio=0.45)
+    corotated = Corotated(youngs_modulus=1e5, poisson_ratio=0.3)
+    # h = 0.05: the random deformation's strains (up to about 0.3, and the inversions) fall on both branches.
+    hardening = HardeningCorotated(youngs_modulus=1e5, poisson_ratio=0.4, hardening_strain=0.05,
+                                   hardening_factor=4.0)
     return [  # (name, mesh, material, damping, damping model, takes the lanes)
         ("lanes", box_tet_mesh((3, 2, 3), (0.3, 0.2, 0.3)), snh, 0.0, "green", True),
-        ("corotated", bcc_tet_mesh((2, 2, 2), 0.1), Corotated(youngs_modulus=1e5, poisson_ratio=0.3), 0.0,
-         "green", False),
+        ("corotated", bcc_tet_mesh((2, 2, 2), 0.1), corotated, 0.0, "green", True),
+        ("hardening", box_tet_mesh((3, 2, 2), (0.3, 0.2, 0.2)), hardening, 0.01, "green", True),
+        ("corotated_diagonal", bcc_tet_mesh((2, 1, 2), 0.1), corotated, 0.01, "diagonal", False),
         ("lanes_green", box_tet_mesh((2, 3, 3), (0.2, 0.3, 0.3)), snh, 0.01, "green", True),
         ("snh_diagonal", box_tet_mesh((2, 2, 3), (0.2, 0.2, 0.3)), snh, 0.01, "diagonal", False),
         ("extrapolated", box_tet_mesh((3, 3, 1), (0.3, 0.3, 0.1)),
@@ -86,11 +93,13 @@ def _results(names=None):
     return corner, vertex, _oracle(model, x), x, model.host_tets, model.host_tet_lanes, model.host_tet_body
 
 
-def _check(corner, vertex, oracle, x, tets, lanes, precision):
+def _check(corner, vertex, oracle, x, tets, lanes, tet_body, precision):
     scale = np.abs(oracle).max()
-    assert scale > 1.0  # a real deformation: forces of newtons, not round-off
     assert lanes.any() and not lanes.all()
-    diff = np.abs(corner - oracle).max(axis=(1, 2)) / scale
+    # Relative to the largest corner force of the tet's own body (bodies' forces differ by 40x here).
+    body_scale = np.array([np.abs(oracle[tet_body == b]).max() for b in range(tet_body.max() + 1)])
+    assert body_scale.min() > 100.0  # a real deformation: forces of newtons, not round-off
+    diff = np.abs(corner - oracle).max(axis=(1, 2)) / body_scale[tet_body]
     assert diff[lanes].max() <= FORCE_TOLERANCE[precision], f"lane tets off by {diff[lanes].max():.2e}"
     assert diff[~lanes].max() <= FORCE_TOLERANCE[precision], f"other tets off by {diff[~lanes].max():.2e}"
     gathered = np.zeros_like(vertex)
@@ -104,23 +113,24 @@ def _check(corner, vertex, oracle, x, tets, lanes, precision):
     assert net <= tolerance and torque <= tolerance * size, (net, torque)
 
 
-def test_lanes_take_the_stable_neo_hookean_tets_without_svd(taichi_f64):
+def test_lanes_take_the_tets_they_serve(taichi_f64):
     model, *_ , bodies = _arena()
     for i, (name, mesh, *_, takes_lanes) in enumerate(bodies):
         mask = model.host_tet_lanes[model.host_tet_body == i]
         assert mask.all() if takes_lanes else not mask.any(), name
     assert model.tet_count % model.lanes.width != 0  # the last block is padded
     assert _arena(["lanes"])[0].host_tet_lanes.all()
-    assert _arena(["corotated", "extrapolated"])[0].lanes is None
+    assert _arena(["corotated"])[0].host_tet_lanes.all()
+    assert _arena(["snh_diagonal", "corotated_diagonal", "extrapolated"])[0].lanes is None
 
 
 def test_corner_and_vertex_forces_match_the_oracle_f64(taichi_f64):
-    corner, vertex, oracle, x, tets, lanes, _ = _results()
-    _check(corner, vertex, oracle, x, tets, lanes, "f64")
+    _check(*_results(), "f64")
 
 
-#: Bodies compared alone and in the arena: one on the lanes, one beside them (whose arena alone has none).
-ALONE = ("lanes_green", "corotated")
+#: Bodies compared alone and in the arena: one on each lane kernel, and one beside them (whose arena alone
+#: has no lanes).
+ALONE = ("lanes_green", "hardening", "corotated_diagonal")
 
 
 def test_a_body_gets_the_same_bits_alone_and_in_the_arena(taichi_f64):
@@ -142,7 +152,7 @@ import numpy as np
 from fem import backend
 backend.init(precision="f32", threads=2)
 sys.path.insert(0, {tests!r})
-import test_snh_lanes as t
+import test_force_lanes as t
 arrays = list(t._results())
 for name in t.ALONE:
     arrays += t._results([name])
@@ -162,8 +172,7 @@ def test_lanes_f32(tmp_path):
     out = np.load(tmp_path / "out.npz")
     arrays = [out[f"arr_{i}"] for i in range(7 * (1 + len(ALONE)))]
     arena = arrays[:7]
-    corner, vertex, oracle, x, tets, lanes, _ = arena
     # The oracle is float64 on the float32-rounded positions the kernels saw.
-    _check(corner, vertex, oracle, x, tets, lanes, "f32")
+    _check(*arena, "f32")
     for i, name in enumerate(ALONE):
         _check_alone_and_in_arena(arena, arrays[7 * (i + 1):7 * (i + 2)], name)

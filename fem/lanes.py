@@ -1,0 +1,146 @@
+"""Which tets take the SIMD-lane force kernels, and the flat arrays those kernels read and write.
+
+Two lane kernels compute elastic corner forces, W tets per loop item (16 in f32, 8 in f64), on the CPU's
+``svd="lanes"`` backend:
+
+- :mod:`fem.snh_lane_kernels`: stable neo-Hookean (kind 2) tets that need no SVD;
+- :mod:`fem.corotated_lane_kernels`: corotated and spline-hardening corotated (kinds 0, 1) tets without
+  diagonal damping (which keeps U and V per tet for the damping passes, so it stays on the scratch passes of
+  :mod:`fem.force_kernels`).
+
+Each kernel runs over whole blocks of its own tets, so the arrays are in *slot* order (docs/decisions.md,
+"lane slots"): the stable neo-Hookean lane tets in tet order, padded to a whole block, then the corotated
+ones, padded likewise; ``padded`` slots in all. Lanes do not interact, so a tet's bits do not depend on its
+slot or on what shares the arena.
+
+Data, all flat ``ti.ndarray``s in the AoS layout of the arena's fields:
+
+- on the Model (:class:`ModelLanes`): ``slot_tet`` (padded,) int32 the tet of each slot, -1 for padding;
+  ``tets`` (padded * 4,) int32 vertex indices; ``parameters`` (padded * 4,): (mu' [Pa], lam' [Pa], alpha, 0)
+  for stable neo-Hookean slots, (mu [Pa], lam [Pa], h, c) for corotated ones, with the hardening strain h
+  and c = (k - 1) / (3 h^2) of the spline (kind 0 as h = 1, c = 0), and (0, 0, 1, 0) for padding, so padding
+  computes finite zeros; ``x`` (vertex_count * 3,) [m] positions packed
+  per pass; ``force`` (padded * 12,) [N] corner forces, slot-major, corner-major, xyz;
+- on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1 row-major [1/m] and
+  ``volume`` (padded,) V0' [m^3], zero for padding, copied from the Control's fields whenever the rest
+  stretch is set.
+"""
+
+import numpy as np
+import taichi as ti
+
+from . import backend
+from . import corotated_lane_kernels as ck
+from . import snh_lane_kernels as sk
+from . import svd_kernels as sv
+from . import transfer_kernels as tk
+from .material_kernels import KIND_COROTATED, KIND_HARDENING, KIND_STABLE_NEO_HOOKEAN
+
+
+def host_lane_paths(kind: np.ndarray, needs_svd: np.ndarray, diagonal_damping: np.ndarray):
+    """(snh, corotated): per tet (tet_count,) bool, whether it takes the stable neo-Hookean or the corotated
+    lane kernel; both all False off the ``svd="lanes"`` backend. ``diagonal_damping``: tets whose damping works
+    in the SVD frame."""
+    if backend.config().svd != "lanes":
+        none = np.zeros(len(kind), bool)
+        return none, none.copy()
+    snh = (kind == KIND_STABLE_NEO_HOOKEAN) & ~needs_svd
+    corotated = np.isin(kind, (KIND_COROTATED, KIND_HARDENING)) & ~diagonal_damping
+    return snh, corotated
+
+
+@ti.kernel
+def copy_constants(slot_tet: ti.types.ndarray(ndim=1), control: ti.template(), shape: ti.types.ndarray(ndim=1),
+                   volume: ti.types.ndarray(ndim=1), serial: ti.template()):
+    """The Control's B and V0' (fields, tet order) into the flat lane arrays ``shape``, ``volume`` (slot
+    order); padding slots are left as they are (zero)."""
+    ti.loop_config(serialize=serial)
+    for s in range(slot_tet.shape[0]):
+        t = slot_tet[s]
+        if t >= 0:
+            B = control.tet_shape[t]
+            for i, j in ti.static(ti.ndrange(3, 3)):
+                shape[s * 9 + 3 * i + j] = B[i, j]
+            volume[s] = control.tet_volume[t]
+
+
+class ModelLanes:
+    """A Model's static lane arrays and per-pass buffers (module docstring), for a Model with lane tets.
+
+    host_tets (tet_count, 4), host_parameters (tet_count, 4) the kernel parameters, host_kind (tet_count,),
+    snh and corotated the masks of :func:`host_lane_paths`.
+    """
+
+    def __init__(self, host_tets: np.ndarray, host_parameters: np.ndarray, host_kind: np.ndarray,
+                 snh: np.ndarray, corotated: np.ndarray, vertex_count: int):
+        self.width = sv.lane_width(backend.config().precision)
+        snh_tets, corotated_tets = np.flatnonzero(snh), np.flatnonzero(corotated)
+        #: (first block, block count) of each kernel's slots.
+        self.snh_blocks = (0, -(-len(snh_tets) // self.width))
+        self.corotated_blocks = (self.snh_blocks[1], -(-len(corotated_tets) // self.width))
+        self.padded = (self.snh_blocks[1] + self.corotated_blocks[1]) * self.width
+        slot_tet = np.full(self.padded, -1, np.int64)
+        slot_tet[:len(snh_tets)] = snh_tets
+        start = self.corotated_blocks[0] * self.width
+        slot_tet[start:start + len(corotated_tets)] = corotated_tets
+        #: Per tet: its slot, -1 for tets that take no lanes (tet_count,) int64.
+        self.host_tet_slot = np.full(len(host_tets), -1, np.int64)
+        self.host_tet_slot[slot_tet[slot_tet >= 0]] = np.flatnonzero(slot_tet >= 0)
+        self.host_slot_tet = slot_tet
+        valid = slot_tet >= 0
+        tets = np.zeros((self.padded, 4), np.int32)
+        tets[valid] = host_tets[slot_tet[valid]]
+        parameters = np.tile([0.0, 0.0, 1.0, 0.0], (self.padded, 1))
+        snh_slots = slice(0, len(snh_tets))
+        parameters[snh_slots, :3] = host_parameters[snh_tets, :3]
+        parameters[snh_slots, 3] = 0.0
+        rows = slice(start, start + len(corotated_tets))
+        parameters[rows, :2] = host_parameters[corotated_tets, :2]
+        # (h, c) with c = (k - 1) / (3 h^2) of the hardening spline; corotated is h = 1, c = 0 (k = 1).
+        hardening = host_kind[corotated_tets] == KIND_HARDENING
+        h, k = host_parameters[corotated_tets, 2], host_parameters[corotated_tets, 3]
+        parameters[rows, 2] = np.where(hardening, h, 1.0)
+        parameters[rows, 3] = np.where(hardening, (k - 1.0) / (3.0 * np.where(hardening, h, 1.0) ** 2), 0.0)
+        self.slot_tet = ti.ndarray(ti.i32, self.padded)
+        self.slot_tet.from_numpy(slot_tet.astype(np.int32))
+        self.tets = ti.ndarray(ti.i32, self.padded * 4)
+        self.tets.from_numpy(tets.ravel())
+        self.parameters = ti.ndarray(backend.real, self.padded * 4)
+        self.parameters.from_numpy(backend.to_real(parameters.ravel()))
+        self.x = ti.ndarray(backend.real, vertex_count * 3)
+        self.force = ti.ndarray(backend.real, self.padded * 12)
+        self.force.fill(0.0)
+
+    def host_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """(tets, forces): the lane tets (n,) and their corner forces [N] of the last pass, (n, 4, 3) float64."""
+        forces = self.force.to_numpy().astype(np.float64).reshape(self.padded, 4, 3)
+        valid = self.host_slot_tet >= 0
+        return self.host_slot_tet[valid], forces[valid]
+
+
+class ControlLanes:
+    """A Control's copies of B and V0' for the lanes (module docstring)."""
+
+    def __init__(self, lanes: ModelLanes):
+        self.shape = ti.ndarray(backend.real, lanes.padded * 9)
+        self.volume = ti.ndarray(backend.real, lanes.padded)
+        self.shape.fill(0.0)
+        self.volume.fill(0.0)
+
+    def update(self, model, control) -> None:
+        """Copy the Control's B and V0' (just derived from its rest stretch)."""
+        copy_constants(model.lanes.slot_tet, control, self.shape, self.volume, model.serial_tets)
+
+
+def corner_forces(model, control, x) -> None:
+    """Corner forces [N] of the lane tets of ``model`` at positions ``x`` (a 3-vector field) into
+    ``model.lanes.force``: each lane kernel that has slots, one launch each."""
+    lanes = model.lanes
+    tk.pack_vectors(x, lanes.x, model.serial_vertices)
+    arrays = (lanes.x, lanes.tets, control.lanes.shape, control.lanes.volume, lanes.parameters, lanes.force)
+    with sv.vector_lanes():
+        if lanes.snh_blocks[1]:
+            sk.snh_forces_lanes(*arrays, *lanes.snh_blocks, lanes.width)
+        if lanes.corotated_blocks[1]:
+            ck.corotated_forces_lanes(*arrays, *lanes.corotated_blocks, lanes.width, sv.sweeps(
+                backend.config().precision), sv.tiny(backend.config().precision))
