@@ -42,11 +42,27 @@ class BackendConfig:
 
 _config: BackendConfig | None = None
 
-#: Cap of Taichi's offline kernel cache [bytes] (``~/.cache/taichi/ticache``). Kernels over the arena's fields
+#: Cap of Taichi's offline kernel cache [bytes] (:func:`kernel_cache_dir`). Kernels over the arena's fields
 #: are compiled for each Model, about 1.5 MB of cache each; Taichi's default cap of 100 MB held fewer than the
 #: test suite's, so its LRU cleaning evicted what the next run needed (a small Model's first step: 17 s
 #: compiled, 2.7 s from the cache, measured). 1 GiB keeps a shot's or the suite's kernels between runs.
 OFFLINE_CACHE_BYTES = 1 << 30
+
+
+def kernel_cache_dir() -> str:
+    """The directory of the offline kernel cache: ``$TI_OFFLINE_CACHE_FILE_PATH`` where set, else
+    ``crowdsim/ticache`` under ``$XDG_CACHE_HOME`` (``~/.cache``).
+
+    Not Taichi's shared default (``~/.cache/taichi/ticache``): every other program that starts Taichi with its
+    default 100 MB cap cleans that directory by a quarter of its kernels (least recently used first) when it
+    exits with more than 100 MB there (measured: a five-line script deleted 1,750 of the suite's 9,400
+    kernels), so the simulator's kernels live in a directory of their own.
+    """
+    path = os.environ.get("TI_OFFLINE_CACHE_FILE_PATH")
+    if path:
+        return path
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "crowdsim", "ticache")
 
 
 def _cheap_source_positions() -> None:
@@ -113,6 +129,8 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
     real = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=ti.cpu if arch == "cpu" else ti.cuda, default_fp=real, default_ip=ti.i32,
                   debug=debug, log_level=ti.WARN, offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
+    if not os.environ.get("TI_OFFLINE_CACHE_FILE_PATH"):  # Taichi reads it itself, and warns if also passed
+        kwargs["offline_cache_file_path"] = kernel_cache_dir()
     if arch == "cpu":
         kwargs["cpu_max_num_threads"] = threads or os.cpu_count() or 1
     # Taichi prints its banner to stdout; commands that emit machine-readable stdout need it elsewhere.

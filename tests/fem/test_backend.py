@@ -24,3 +24,28 @@ def test_reinitialising_with_other_settings_is_refused(taichi_f64):
     assert backend.init(arch="cpu", precision="f64") is backend.config()
     with pytest.raises(RuntimeError, match="already initialised"):
         backend.init(arch="cpu", precision="f32")
+
+
+def test_the_kernel_cache_is_the_projects_own(taichi_f64, monkeypatch, tmp_path):
+    """Kernels are cached outside Taichi's shared ~/.cache/taichi (which any program starting Taichi with the
+    default 100 MB cap cleans by a quarter when it exits), with the 1 GiB cap; TI_OFFLINE_CACHE_FILE_PATH,
+    then XDG_CACHE_HOME, move it."""
+    import os
+
+    import taichi as ti
+
+    from fem import backend
+
+    cfg = ti.lang.impl.current_cfg()
+    if not os.environ.get("TI_OFFLINE_CACHE_FILE_PATH"):
+        assert cfg.offline_cache_file_path == backend.kernel_cache_dir()
+        assert os.path.join("crowdsim", "ticache") in cfg.offline_cache_file_path
+    assert cfg.offline_cache_max_size_of_files == backend.OFFLINE_CACHE_BYTES == 1 << 30
+    monkeypatch.delenv("TI_OFFLINE_CACHE_FILE_PATH", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert backend.kernel_cache_dir() == str(tmp_path / "xdg" / "crowdsim" / "ticache")
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert backend.kernel_cache_dir() == str(tmp_path / "home" / ".cache" / "crowdsim" / "ticache")
+    monkeypatch.setenv("TI_OFFLINE_CACHE_FILE_PATH", str(tmp_path / "mine"))
+    assert backend.kernel_cache_dir() == str(tmp_path / "mine")
