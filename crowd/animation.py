@@ -13,11 +13,14 @@ ascending tet-vertex order; a full per-tet-vertex animation is also accepted and
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger("crowd.animation")
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,10 +98,29 @@ def load_animation(path, *, surface_count: int, fps: float | None = None, tet_ve
             if stored_fps.shape != ():
                 raise ValueError(f"{path}: fps: expected a single value, got shape {stored_fps.shape}")
             fps = stored_fps.item()
+        elif stored_fps is not None and stored_fps.shape == ():
+            _warn_fps_override(path, stored_fps.item(), fps)
         return check_animation(frames, fps, surface_count=surface_count, source=source,
                                tet_vertices=tet_vertices, tet_vertex_count=tet_vertex_count)
     from cycles import read_cycle
 
-    cycle = read_cycle(path, fps=fps, loop=False)
+    if fps is None or "#" in path.name:  # a sequence stores no frame rate
+        cycle = read_cycle(path, fps=fps, loop=False)
+    else:
+        cycle = read_cycle(path, loop=False)
+        _warn_fps_override(path, cycle.fps, fps)
+        cycle = cycle.replace(fps=fps)
     return check_animation(cycle.frames, cycle.fps, surface_count=surface_count, source=source,
                            tet_vertices=tet_vertices, tet_vertex_count=tet_vertex_count)
+
+
+def _warn_fps_override(path, stored, fps) -> None:
+    """A warning where ``--fps`` replaces a different frame rate the file stores (a retimed animation plays
+    faster or slower than authored, and its dynamics change with it)."""
+    try:
+        stored = float(stored)
+    except (TypeError, ValueError):
+        return  # check_animation names a bad stored value only where it is used
+    if abs(stored - float(fps)) > 1e-9 * max(abs(stored), 1.0):
+        log.warning("%s: --fps %g replaces the frame rate the file stores (%g fps): the animation plays %.3gx as "
+                    "fast as authored", path, float(fps), stored, float(fps) / stored)

@@ -8,6 +8,7 @@ derived from the shot seed and the character's index, so the resolved list is re
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import numpy as np
@@ -16,6 +17,8 @@ from . import layouts
 from .config import ConfigError
 from .overrides import apply_overrides
 from .scene import CharacterConfig, LayoutConfig, Scene
+
+log = logging.getLogger("crowd.resolve")
 
 
 def _layout_positions(layout: LayoutConfig, seed: int):
@@ -89,6 +92,19 @@ def _quaternion(axis_angle) -> np.ndarray:
     return np.concatenate([[math.cos(half)], math.sin(half) * axis])
 
 
+def _outward(vertices, faces, path):
+    """A mesh collider's faces wound outward: an inside-out surface (cycles.surface.is_inside_out) would make
+    the collider's inside its outside, so every character near it counts as penetrating; flipped, with a
+    warning naming the file."""
+    from cycles.surface import flipped_faces, is_inside_out, signed_volume
+
+    if not is_inside_out(vertices, faces):
+        return faces
+    log.warning("%s: the collider surface is inside out (signed volume %.6g m^3); flipped the orientation of all "
+                "%d faces", path, signed_volume(vertices, faces), len(faces))
+    return flipped_faces(faces)
+
+
 def build_colliders(scene: Scene) -> list:
     """collision objects for the scene's [[collider]] tables (mesh files read relative to the scene)."""
     from pathlib import Path
@@ -117,7 +133,7 @@ def build_colliders(scene: Scene) -> list:
             if not path.is_absolute():
                 path = Path(scene.path).parent / path
             vertices, faces = read_surface_file(path)
-            out.append(ColliderMesh(vertices=vertices, faces=faces, **common))
+            out.append(ColliderMesh(vertices=vertices, faces=_outward(vertices, faces, path), **common))
     return out
 
 

@@ -8,7 +8,8 @@
   size, or needs more than :data:`MAX_SUBSTEPS_PER_FRAME` substeps stops the shot with
   :class:`SimulationBlowUp`, naming the character, the frame and its worst tets; the frames before it are
   already written.
-- :func:`is_disk_full`: an ``OSError`` that means the disk (or quota) is full.
+- :func:`is_disk_full`: an ``OSError`` that means the disk (or quota) is full; :func:`run_failures` (while
+  frames are written) and :func:`setup_failures` (before the first) turn it into a one-line user error.
 
 The bounds are documented in ``docs/reliability.md``.
 """
@@ -127,6 +128,22 @@ def run_failures(cache_path, folder, frame_start: int, progress: dict):
                             f"continue with: crowd run SCENE --resume -o {folder}") from exc
 
 
+@contextlib.contextmanager
+def setup_failures(folder, what: str):
+    """Around the writes before a shot's first frame (``what``: scene.resolved.json, the new cache or take): an
+    ``OSError`` of a full disk becomes :class:`crowd.outputs.DiskFullError` naming the folder and what was
+    being written; nothing was simulated yet, so the fix is to free space and run the same command again."""
+    from .outputs import DiskFullError
+
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, DiskFullError) or not is_disk_full(exc):
+            raise
+        raise DiskFullError(f"{folder}: no space left on the device while writing {what} ({exc.strerror or exc}), "
+                            "before any frame was simulated; free space, then run the same command again") from exc
+
+
 def volume_ratios(mesh, positions) -> np.ndarray:
     """J = det F = current / rest signed volume of every tet, shape (tet_count,); NaN where a corner is not
     finite."""
@@ -151,36 +168,48 @@ def worst_tets(mesh, positions, count: int = WORST_TET_COUNT) -> list[tuple[int,
     return [(int(i), float(ratio[i])) for i in order[:count]]
 
 
-def _blowup(instance, x, frame: int, reason: str) -> SimulationBlowUp:
-    mesh = instance.character.mesh
-    tets = worst_tets(mesh, x[instance.vertex_slice])
+def body_blowup(name: str, mesh, x: np.ndarray, frame: int, reason: str) -> SimulationBlowUp:
+    """The error for character ``name`` (tet mesh ``mesh``, tet positions x [m] (vertex_count, 3)) blowing up
+    at frame ``frame`` for ``reason``, listing its worst tets."""
+    tets = worst_tets(mesh, x)
     listed = ", ".join(f"{i}: J={j:.3g}" for i, j in tets)
-    name = instance.config.name
     return SimulationBlowUp(
         f"{name}: the simulation blew up at frame {frame} ({reason}); worst tets (index: volume ratio J) "
         f"{listed}; the frames before frame {frame} are intact. Check the scene's units and lower the "
         f"stiffness, drive or targeting gains, or the cfl", character=name, frame=frame, worst_tets=tets)
 
 
+def _blowup(instance, x, frame: int, reason: str) -> SimulationBlowUp:
+    return body_blowup(instance.config.name, instance.character.mesh, x[instance.vertex_slice], frame, reason)
+
+
+def body_state_error(name: str, mesh, x: np.ndarray, v: np.ndarray, *, frame: int) -> SimulationBlowUp | None:
+    """The :class:`SimulationBlowUp` of one character whose tet positions x [m] and velocities v [m/s]
+    (vertex_count, 3) after frame ``frame`` are not finite, faster than BLOWUP_SPEED or spread beyond
+    BLOWUP_GROWTH times its rest size (``mesh.bounds``), else None."""
+    if not (np.isfinite(x).all() and np.isfinite(v).all()):
+        bad = int((~np.isfinite(x).all(axis=1) | ~np.isfinite(v).all(axis=1)).sum())
+        return body_blowup(name, mesh, x, frame, f"{bad} vertices with non-finite positions or velocities")
+    speed = float(np.sqrt((v * v).sum(axis=1)).max())
+    if speed > BLOWUP_SPEED:
+        return body_blowup(name, mesh, x, frame, f"a vertex moves at {speed:.3g} m/s, above {BLOWUP_SPEED:g} m/s")
+    low, high = mesh.bounds
+    rest = float((high - low).max())
+    spread = float(np.ptp(x, axis=0).max())
+    if spread > BLOWUP_GROWTH * rest:
+        return body_blowup(name, mesh, x, frame, f"it spans {spread:.3g} m, more than {BLOWUP_GROWTH:g} times its "
+                                                 f"rest size {rest:.3g} m")
+    return None
+
+
 def check_frame_state(instances, x: np.ndarray, v: np.ndarray, *, frame: int) -> None:
     """Raise :class:`SimulationBlowUp` for the first character whose tet positions x [m] or velocities v
-    [m/s] (arena, (vertex_count, 3)) are not finite, faster than BLOWUP_SPEED or spread beyond BLOWUP_GROWTH
-    times its rest size, after shot frame ``frame``."""
+    [m/s] (arena, (vertex_count, 3)) fail :func:`body_state_error` after shot frame ``frame``."""
     for i in instances:
-        s = i.vertex_slice
-        xs, vs = x[s], v[s]
-        if not (np.isfinite(xs).all() and np.isfinite(vs).all()):
-            bad = int((~np.isfinite(xs).all(axis=1) | ~np.isfinite(vs).all(axis=1)).sum())
-            raise _blowup(i, x, frame, f"{bad} vertices with non-finite positions or velocities")
-        speed = float(np.sqrt((vs * vs).sum(axis=1)).max())
-        if speed > BLOWUP_SPEED:
-            raise _blowup(i, x, frame, f"a vertex moves at {speed:.3g} m/s, above {BLOWUP_SPEED:g} m/s")
-        low, high = i.character.mesh.bounds
-        rest = float((high - low).max())
-        spread = float(np.ptp(xs, axis=0).max())
-        if spread > BLOWUP_GROWTH * rest:
-            raise _blowup(i, x, frame, f"it spans {spread:.3g} m, more than {BLOWUP_GROWTH:g} times its rest "
-                                       f"size {rest:.3g} m")
+        error = body_state_error(i.config.name, i.character.mesh, x[i.vertex_slice], v[i.vertex_slice],
+                                 frame=frame)
+        if error is not None:
+            raise error
 
 
 def substep_culprit(instances, v: np.ndarray, cfl_limits, period: float) -> tuple[int, float]:

@@ -22,6 +22,7 @@ import numpy as np
 
 from .animation import Animation, load_animation
 from .character import Character, load_character
+from .run_checks import MAX_SUBSTEPS_PER_FRAME, body_blowup, body_state_error
 
 log = logging.getLogger("crowd.secondary")
 
@@ -235,13 +236,23 @@ class SecondarySimulation:
                 state.set(velocities=state.velocities() + kick)
             t0 = (frame - 1) * period
             # Chosen from the state at the frame's start, so a re-sim takes the same substeps.
-            substeps = max(1, math.ceil(period / solver.stable_dt(state, control) - 1e-9))
+            stable = solver.stable_dt(state, control)
+            if not stable * MAX_SUBSTEPS_PER_FRAME >= period:  # NaN too
+                speed = float(np.sqrt((state.velocities() ** 2).sum(axis=1)).max())
+                raise body_blowup(character.name, mesh, state.positions(), frame + 1,
+                                  f"the stable substep {stable:.3g} s needs more than {MAX_SUBSTEPS_PER_FRAME} "
+                                  f"substeps for the frame (vertex speeds up to {speed:.3g} m/s, or a material "
+                                  "far too stiff for its density)")
+            substeps = max(1, math.ceil(period / stable - 1e-9))
             dt = period / substeps
             for k in range(substeps):
                 t_end = t0 + (k + 1) * dt
                 control.set_targets(positions=track.positions(t_end), velocities=track.velocities(t_end))
                 control.set_rest_stretch_inverse(track.rest_stretch_inverse(t0 + (k + 0.5) * dt))
                 solver.step(state, state, control, dt)
+            error = body_state_error(character.name, mesh, state.positions(), state.velocities(), frame=frame + 1)
+            if error is not None:
+                raise error
             record(frame, substeps)
         sim_seconds = time.perf_counter() - sim_started
         max_dev = np.array([r["max_deviation"] for r in rows])

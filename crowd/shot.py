@@ -31,8 +31,8 @@ from .assets import MIRROR, Asset, AssetCycle, load_asset, transformed_character
 from .character import Character
 from .config import ConfigError
 from .rigid import place_animation, rigid_state
-from .run_checks import (MAX_SUBSTEPS_PER_FRAME, check_frame_state, placement_overlap, run_failures, substep_blowup,
-                         substep_culprit)
+from .run_checks import (MAX_SUBSTEPS_PER_FRAME, check_frame_state, placement_overlap, run_failures, setup_failures,
+                         substep_blowup, substep_culprit)
 from .scene import CharacterConfig, Scene, scene_to_json
 
 log = logging.getLogger("crowd.shot")
@@ -716,18 +716,20 @@ def run_shot(scene: Scene, output=None, *, overwrite: bool = False, resume: bool
                              f"frames {_checkpoint_frames(cache_path)}); use --from-frame {first} to re-simulate all")
         after = -1 if checkpoint is None else int(checkpoint["index"])
         cache = ShotCacheWriter.reopen(cache_path)
-        take = cache.start_take(after, resolved)
-        (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
+        with setup_failures(folder, "the new take and scene.resolved.json"):
+            take = cache.start_take(after, resolved)
+            (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
         log.info("%s: take %d re-simulates frames %d..%d (frames up to %d kept)", cache_path, take,
                  first + after + 1, last, first + after)
     else:
         folder = outputs.prepare_output_folder(folder_name, overwrite=overwrite)
-        (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
         characters = [{"name": i.config.name, "faces": i.character.surface_faces,
                        "rest_points": i.character.rest_surface, "asset": i.config.settings.asset,
                        "cycle": i.config.cycle, "mode": i.config.settings.mode} for i in shot.all_instances]
-        cache = ShotCacheWriter(folder / "shot.h5", characters=characters, fps=scene.shot.fps, frame_start=first,
-                                frame_end=last, scene_json=resolved, run_info=run_info)
+        with setup_failures(folder, "scene.resolved.json and shot.h5"):
+            (folder / "scene.resolved.json").write_text(json.dumps(resolved, indent=2) + "\n")
+            cache = ShotCacheWriter(folder / "shot.h5", characters=characters, fps=scene.shot.fps,
+                                    frame_start=first, frame_end=last, scene_json=resolved, run_info=run_info)
     write_obj = scene.output.obj if obj is None else obj
     progress = {"writing": "the cache"}  # for the message of a full disk
     with run_failures(cache_path, folder, first, progress):

@@ -146,3 +146,35 @@ def test_crowd_info_lists_versions_and_builtins(capsys):
     assert main(["info"]) == 0
     out = capsys.readouterr().out
     assert "taichi 1.7.4" in out and "builtin:round" in out and "idle" in out
+
+
+@pytest.mark.parametrize("inside_out", [False, True])
+def test_mesh_collider_surfaces_are_wound_outward(tmp_path, caplog, inside_out):
+    """A [[collider]] kind = "mesh" file stored inside out is flipped with a warning naming it, so the box's
+    centre is inside the collider (negative signed distance) either way; an outward file is used as stored."""
+    import logging
+    from types import SimpleNamespace
+
+    import trimesh
+
+    from crowd.outputs import write_obj
+    from crowd.resolve import build_colliders
+    from crowd.scene import ColliderConfig
+    from cycles.surface import signed_volume
+
+    box = trimesh.creation.box(extents=(0.4, 0.2, 0.6))
+    faces = np.asarray(box.faces)[:, ::-1] if inside_out else np.asarray(box.faces)
+    write_obj(tmp_path / "prop.obj", np.asarray(box.vertices), faces)
+    config = ColliderConfig(kind="mesh", parameters=(("file", "prop.obj"),), times=(0.0,),
+                            translations=((0.0, 0.0, 0.0),), rotations=((0.0, 1.0, 0.0, 0.0),))
+    with caplog.at_level(logging.WARNING, logger="crowd.resolve"):
+        (collider,) = build_colliders(SimpleNamespace(colliders=(config,), path=str(tmp_path / "scene.toml")))
+    assert signed_volume(collider.vertices, collider.faces) == pytest.approx(0.4 * 0.2 * 0.6)
+    sdf, _ = collider._local_sdf(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]]))
+    assert sdf[0] == pytest.approx(-0.1, abs=1e-9) and sdf[1] == pytest.approx(0.2, abs=1e-9)
+    messages = [r.getMessage() for r in caplog.records]
+    if inside_out:
+        assert len(messages) == 1 and "prop.obj: the collider surface is inside out" in messages[0]
+        assert "flipped the orientation of all 12 faces" in messages[0]
+    else:
+        assert messages == [] and np.array_equal(collider.faces, box.faces)

@@ -126,3 +126,32 @@ def test_target_track_interpolates_extended_frames(bar):
     h = 1e-6
     fd = (track.positions(t + h) - track.positions(t - h)) / (2 * h)
     np.testing.assert_allclose(track.velocities(t), fd, rtol=0, atol=1e-6)
+
+
+def test_a_blow_up_stops_at_its_frame_naming_the_bar_and_its_tets(bar, simulation):
+    """A kick far beyond any character's speed (3 km/s, undamped: about 2 km/s a frame later, above
+    run_checks.BLOWUP_SPEED) right after the third frame: the run stops after simulating the fourth with
+    crowd's blow-up error (exit status 3), naming the bar, that frame (1-based, as the output files) and its
+    three worst tets, after the first three frames were handed out."""
+    from crowd.run_checks import BLOWUP_SPEED, SimulationBlowUp
+
+    written = []
+    with pytest.raises(SimulationBlowUp) as caught:
+        simulation.run(_held(bar, 0.5), velocity_kick=(2, (0.0, 3000.0, 0.0)), target_damping=0.0,
+                       on_frame=lambda index, points, row: written.append(index))
+    error = caught.value
+    assert BLOWUP_SPEED == 500.0 and error.exit_status == 3
+    assert error.character == "bar" and error.frame == 4 and written == [0, 1, 2]
+    assert len(error.worst_tets) == 3 and "bar: the simulation blew up at frame 4" in str(error)
+    assert "m/s, above 500 m/s" in str(error) and "the frames before frame 4 are intact" in str(error)
+
+
+def test_a_step_the_cfl_cannot_afford_stops_instead_of_hanging(bar, taichi_f64):
+    """A material far too stiff for its density needs more than run_checks.MAX_SUBSTEPS_PER_FRAME substeps
+    per frame: refused at the first simulated frame rather than running for hours."""
+    from crowd.run_checks import SimulationBlowUp
+
+    stiff = SecondarySimulation(bar, SecondarySettings(youngs_modulus=1e12, density=1.0))
+    with pytest.raises(SimulationBlowUp, match="bar: the simulation blew up at frame 2 .*more than 20000") as caught:
+        stiff.run(_held(bar, 0.25))
+    assert caught.value.frame == 2

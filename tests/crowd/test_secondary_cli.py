@@ -71,6 +71,23 @@ def test_secondary_reads_an_obj_sequence_with_fps(files, tmp_path, capsys, taich
     assert read_surface_cache(out / "surface.h5")["frames_done"] == FRAMES
 
 
+def test_secondary_blow_up_exits_3_and_keeps_the_frames_before(files, tmp_path, capsys, taichi_f64):
+    """A material far too stiff for its density (E = 1e12 Pa at 1 kg/m^3) needs more than 20000 substeps a
+    frame: exit 3 with the blow-up message at the first simulated frame, the first frame kept in surface.h5
+    (readable, incomplete) and no report."""
+    folder, mesh, frames = files
+    out = tmp_path / "stiff"
+    status, _, stderr = _run(capsys, folder / "bar.vtu", folder / "sway.npz", "-o", out, "--youngs-modulus", "1e12",
+                             "--density", "1")
+    assert status == 3, stderr
+    assert "crowd secondary: simulation blew up: bar: the simulation blew up at frame 2" in stderr, stderr
+    assert len(stderr.strip().splitlines()) == 1 and "more than 20000" in stderr
+    cache = read_surface_cache(out / "surface.h5")
+    assert cache["frames_done"] == 1 and not cache["complete"]
+    np.testing.assert_allclose(cache["points"][0], frames[0], atol=1e-6)
+    assert not (out / "report.json").exists()
+
+
 def _bad_npz(folder, name, **arrays):
     path = folder / name
     np.savez(path, **arrays)
@@ -170,3 +187,34 @@ def test_secondary_meshes_and_embeds_a_surface_character(tmp_path, capsys, taich
     np.testing.assert_allclose(cache["points"][0], frames[0], atol=1e-6)
     assert report["max_deviation"] < 0.05 * 0.4
     assert any((tmp_path / ".crowd-cache").iterdir())  # the tet mesh was cached for the next run
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".h5"])
+def test_fps_that_replaces_a_stored_rate_is_warned_about(files, tmp_path, caplog, suffix):
+    """--fps replacing the rate the file stores (24) retimes the animation: a warning says so and by how much;
+    the same rate, or a sequence (which stores none), gives none."""
+    import logging
+
+    from crowd.animation import load_animation
+    from cycles import Cycle, write_cycle
+
+    folder, mesh, frames = files
+    path = folder / "sway.npz"
+    if suffix == ".h5":
+        path = tmp_path / "sway.h5"
+        remap = np.full(mesh.vertex_count, -1)
+        remap[mesh.boundary_vertices] = np.arange(len(mesh.boundary_vertices))
+        write_cycle(path, Cycle(frames[0], remap[mesh.boundary_faces], frames, fps=24.0, loop=False, name="sway"))
+    count = frames.shape[1]
+    with caplog.at_level(logging.WARNING, logger="crowd.animation"):
+        retimed = load_animation(path, surface_count=count, fps=30.0)
+        assert retimed.fps == 30.0
+        np.testing.assert_allclose(retimed.frames, frames, atol=1e-6)
+        assert [r.getMessage() for r in caplog.records] == [
+            f"{path}: --fps 30 replaces the frame rate the file stores (24 fps): the animation plays 1.25x as fast "
+            "as authored"]
+        caplog.clear()
+        assert load_animation(path, surface_count=count, fps=24.0).fps == 24.0
+        assert load_animation(path, surface_count=count).fps == 24.0
+        assert load_animation(folder / "sway.####.obj", surface_count=count, fps=30.0).fps == 30.0
+        assert caplog.records == []

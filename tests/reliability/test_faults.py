@@ -219,3 +219,28 @@ def test_missing_usd_extra_for_export_is_named(reference, tmp_path, capsys, monk
     status, _, err = cli(capsys, "export", reference, "-o", target)
     assert_user_error(status, err, "pip install 'crowdsim[usd]'")
     assert not target.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("file_name", ["scene.resolved.json", "shot.h5"])
+def test_a_full_disk_before_the_first_frame_is_a_user_error(scene, tmp_path, capsys, monkeypatch, file_name,
+                                                            taichi_f64):
+    """No space for scene.resolved.json or for creating shot.h5: exit 2 with one line naming the folder, the
+    files and the fix (nothing was simulated), not exit 1 with an OSError."""
+    if file_name == "scene.resolved.json":
+        original = Path.write_text
+
+        def no_space(self, *args, **kwargs):
+            if self.name == file_name:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return original(self, *args, **kwargs)
+
+        monkeypatch.setattr(Path, "write_text", no_space)
+    else:
+        def no_space(*args, **kwargs):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        monkeypatch.setattr(ShotCacheWriter, "__init__", no_space)
+    out = tmp_path / "full"
+    status, _, err = cli(capsys, "run", scene, "-o", out)
+    assert_user_error(status, err, str(out), "no space left on the device while writing scene.resolved.json and "
+                      "shot.h5", "before any frame was simulated", "run the same command again")
