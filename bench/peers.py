@@ -567,7 +567,8 @@ def _report(args, rows, status, ceilings, check_lines, check, load_before, load_
     print("\n[1] Irving 2004 corotated, P_hat = 2 mu (sigma - 1) + lam tr(sigma - 1): the volume term is linear in "
           "the stretches, not fixed-corotated's lam (J - 1) J F^-T (Stomakhin 2012) that perf-baselines.md "
           f"section 2 timed; same SVD, different stress. Ours took the SVD as: {', '.join(ours_svd) or '-'} "
-          "(fused lanes: F, SVD, stresses and corner forces in one SIMD-lane pass, fem.corotated_lane_kernels).")
+          "(\"fused lanes\": F, the SVD, the stresses and the corner forces in one SIMD-lane pass, "
+          "fem.corotated_lane_kernels).")
     ours_snh = sorted({r["svd"] for r in rows if r["contender"] == "ours" and r["material"] == "snh"})
     how = {(): "(not run)", ("none",): "without an SVD (F-form)",
            ("lanes",): "without an SVD (F-form), on SIMD lanes (fem.snh_lane_kernels)"}.get(
