@@ -68,9 +68,23 @@ def rigid_state(masses, x, v) -> RigidState:
         raise ValueError("rigid_state: the vertex set has no mass")
     centroid = m @ x / mass
     r = x - centroid
-    second = (m[:, None] * r).T @ r
+    weighted = m[:, None] * r
+    second = weighted.T @ r
     inertia = np.trace(second) * np.eye(3) - second
-    return RigidState(mass, centroid, m @ v, (m[:, None] * np.cross(r, v)).sum(axis=0), inertia)
+    return RigidState(mass, centroid, m @ v, _axial(weighted.T @ v), inertia)
+
+
+def _axial(M: np.ndarray) -> np.ndarray:
+    """The axial vector (3,) of the antisymmetric part of M = sum_i w_i r_i v_i^T (3, 3): sum_i w_i r_i x v_i.
+    One matrix product instead of a cross product per row (np.cross on a character's few hundred rows costs
+    about 86 us of call overhead, measured: 1.8 s of a 100-character frame's 21,370 calls)."""
+    return np.array([M[1, 2] - M[2, 1], M[2, 0] - M[0, 2], M[0, 1] - M[1, 0]])
+
+
+def _spin(omega: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """omega x r_i for every row of r (n, 3), as r W^T with W the cross-product matrix of omega (3,)."""
+    wx, wy, wz = omega
+    return r @ np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]).T
 
 
 def best_rotation(masses, x, q, *, yaw_only: bool = False) -> np.ndarray:
@@ -127,6 +141,6 @@ def place_animation(masses, x, v, pose, pose_velocity, *, yaw_only: bool = False
     if match_momentum:
         velocities = velocities + (rigid.momentum - weights @ velocities) / rigid.mass
         r = x - rigid.centroid
-        missing = rigid.angular_momentum - (weights[:, None] * np.cross(r, velocities)).sum(axis=0)
-        velocities = velocities + np.cross(solve_inertia(rigid.inertia, missing), r)
+        missing = rigid.angular_momentum - _axial((weights[:, None] * r).T @ velocities)
+        velocities = velocities + _spin(solve_inertia(rigid.inertia, missing), r)
     return Placement(positions, velocities, rotation, rigid.centroid, rigid)

@@ -31,6 +31,8 @@ def test_rigid_state_against_direct_sums(body):
     r = x - c
     inertia = sum(mi * (ri @ ri * np.eye(3) - np.outer(ri, ri)) for mi, ri in zip(m, r))
     np.testing.assert_allclose(s.inertia, inertia, rtol=1e-12)
+    moment = sum(mi * np.cross(ri, vi) for mi, ri, vi in zip(m, r, v))  # L from its definition, row by row
+    np.testing.assert_allclose(s.angular_momentum, moment, rtol=1e-12, atol=1e-13 * np.abs(moment).max())
     omega = np.array([0.3, -1.2, 0.7])
     spin = rigid_state(m, x, np.cross(omega, r) + [1.0, 2.0, 3.0])
     np.testing.assert_allclose(spin.angular_velocity, omega, rtol=1e-10)
