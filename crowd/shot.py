@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cycles.sampling import sample_frame_velocities, sample_frames
+from cycles.sampling import sample_frames, sample_frames_and_velocities
 
 from .assets import MIRROR, Asset, AssetCycle, load_asset, transformed_character
 from .character import Character
@@ -70,9 +70,8 @@ class Instance:
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Cycle pose [m] and velocity [m/s] (vertex_count, 3) at shot time t, in the character's own frame."""
         c, tau = self.cycle, np.array([self.local_time(t)])
-        q = sample_frames(c.tet_frames, tau, fps=c.fps, loop=c.loop, interpolation="catmull_rom")[0]
-        u = sample_frame_velocities(c.tet_frames, tau, fps=c.fps, loop=c.loop, interpolation="catmull_rom")[0]
-        return q @ self.linear.T, self.config.speed * (u @ self.linear.T)
+        q, u = sample_frames_and_velocities(c.tet_frames, tau, fps=c.fps, loop=c.loop, interpolation="catmull_rom")
+        return q[0] @ self.linear.T, self.config.speed * (u[0] @ self.linear.T)
 
     def surface_detail(self, t: float) -> np.ndarray:
         """What the tets cannot show of the cycle's surface at shot time t, in its own frame (surface_count, 3):

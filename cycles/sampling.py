@@ -133,3 +133,14 @@ def sample_frame_velocities(frames, times, *, fps: float, loop: bool,
     indices, _, derivative = frame_taps(times, frame_count=len(frames), fps=fps, loop=loop,
                                         interpolation=interpolation)
     return _weighted_sum(frames, indices, derivative)
+
+
+def sample_frames_and_velocities(frames, times, *, fps: float, loop: bool,
+                                 interpolation: str = "linear") -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`sample_frames`, :func:`sample_frame_velocities`) at the same times from one computation of the
+    taps: the same values, bit for bit, for about half the per-call cost where one time is sampled per call
+    (a crowd character's pose every substep)."""
+    frames = np.asarray(frames)
+    indices, weights, derivative = frame_taps(times, frame_count=len(frames), fps=fps, loop=loop,
+                                              interpolation=interpolation)
+    return _weighted_sum(frames, indices, weights), _weighted_sum(frames, indices, derivative)

@@ -239,3 +239,19 @@ def test_scalar_and_vectorised_sampling_agree(interpolation):
     for i_time, time in enumerate(times):
         np.testing.assert_array_equal(cycle.sample(time, interpolation=interpolation), many[i_time])
         np.testing.assert_array_equal(cycle.velocity(time, interpolation=interpolation), many_velocity[i_time])
+
+
+@pytest.mark.parametrize("loop", [True, False])
+@pytest.mark.parametrize("interpolation", INTERPOLATIONS)
+def test_positions_and_velocities_together_are_the_separate_samples_bit_for_bit(loop, interpolation):
+    """sample_frames_and_velocities (one computation of the taps, used for every crowd pose) gives exactly
+    what sample_frames and sample_frame_velocities give, inside, at authored times, past a seam and clamped."""
+    from cycles.sampling import sample_frame_velocities, sample_frames, sample_frames_and_velocities
+
+    cycle = wobble_cycle(loop=loop)
+    for t in (0.0, 0.37 / cycle.fps, 3.0 / cycle.fps, 6.9 / cycle.fps, 9.2 / cycle.fps, -0.4 / cycle.fps):
+        options = dict(fps=cycle.fps, loop=loop, interpolation=interpolation)
+        q, u = sample_frames_and_velocities(cycle.frames, np.array([t]), **options)
+        assert np.array_equal(q, sample_frames(cycle.frames, np.array([t]), **options))
+        assert np.array_equal(u, sample_frame_velocities(cycle.frames, np.array([t]), **options))
+        assert q.shape == u.shape == (1,) + cycle.frames.shape[1:]
