@@ -138,9 +138,10 @@ def corner_forces(model, control, x) -> None:
     lanes = model.lanes
     tk.pack_vectors(x, lanes.x, model.serial_vertices)
     arrays = (lanes.x, lanes.tets, control.lanes.shape, control.lanes.volume, lanes.parameters, lanes.force)
+    precision = backend.config().precision
     with sv.vector_lanes():
         if lanes.snh_blocks[1]:
             sk.snh_forces_lanes(*arrays, *lanes.snh_blocks, lanes.width)
         if lanes.corotated_blocks[1]:
-            ck.corotated_forces_lanes(*arrays, *lanes.corotated_blocks, lanes.width, sv.sweeps(
-                backend.config().precision), sv.tiny(backend.config().precision))
+            ck.corotated_forces_lanes(*arrays, *lanes.corotated_blocks, lanes.width, sv.sweeps(precision),
+                                      sv.tiny(precision))
