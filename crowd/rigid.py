@@ -54,37 +54,98 @@ class RigidState:
 
 def solve_inertia(inertia: np.ndarray, torque_like: np.ndarray) -> np.ndarray:
     """(I + eps tr(I) 1)^-1 b: exact for well-conditioned I, bounded for collinear vertex sets."""
-    regularised = inertia + INERTIA_REGULARISATION * np.trace(inertia) * np.eye(3)
-    return np.linalg.solve(regularised, torque_like)
+    return _solve_inertias(np.asarray(inertia)[None], np.asarray(torque_like)[None])[0]
 
 
 def rigid_state(masses, x, v) -> RigidState:
     """Rigid state of a vertex set: masses [kg] (n,), positions [m] (n, 3), velocities [m/s] (n, 3)."""
     m = np.asarray(masses, dtype=np.float64)
-    x = np.asarray(x, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    mass = float(m.sum())
-    if not mass > 0.0:
-        raise ValueError("rigid_state: the vertex set has no mass")
-    centroid = m @ x / mass
-    r = x - centroid
-    weighted = m[:, None] * r
-    second = weighted.T @ r
-    inertia = np.trace(second) * np.eye(3) - second
-    return RigidState(mass, centroid, m @ v, _axial(weighted.T @ v), inertia)
+    states = rigid_states(m, x, v, np.array([0, len(m)]))
+    return RigidState(float(states.mass[0]), states.centroid[0], states.momentum[0], states.angular_momentum[0],
+                      states.inertia[0])
+
+
+@dataclass(frozen=True)
+class RigidStates:
+    """:class:`RigidState` of k vertex sets at once, each field with a leading (k,) axis, and the lever arms
+    ``r`` = x - centroid [m] (n, 3) of every row."""
+
+    mass: np.ndarray
+    centroid: np.ndarray
+    momentum: np.ndarray
+    angular_momentum: np.ndarray
+    inertia: np.ndarray
+    r: np.ndarray
+
+
+def _segments(starts, n: int) -> np.ndarray:
+    starts = np.asarray(starts, dtype=np.int64)
+    if starts.ndim != 1 or len(starts) < 2 or starts[0] != 0 or starts[-1] != n or (np.diff(starts) <= 0).any():
+        raise ValueError(f"rigid layer: starts must rise from 0 to the row count {n} with no empty set, "
+                         f"got {starts.tolist()[:8]}")
+    return starts
+
+
+def _rows(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per-set values (k, ...) repeated onto their rows (n, ...)."""
+    return np.repeat(values, np.diff(starts), axis=0)
+
+
+def _set_products(left: np.ndarray, right: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """left_j^T right_j for every set j (rows starts[j]:starts[j + 1]): left (n,) or (n, a), right (n, b) ->
+    (k, b) or (k, a, b). One small matrix product per set: a crowd's rigid layer is a few of these per
+    character, where elementwise passes over the whole crowd with (n, 3, 3) temporaries cost as much as a
+    few dozen numpy calls per character did (both about 28 ms for 100 characters, measured)."""
+    k = len(starts) - 1
+    out = np.empty((k,) + left.shape[1:] + right.shape[1:])
+    for j in range(k):
+        a, b = starts[j], starts[j + 1]
+        out[j] = left[a:b].T @ right[a:b]
+    return out
+
+
+def rigid_states(masses, x, v, starts) -> RigidStates:
+    """Rigid states of k vertex sets stored one after another: masses [kg] (n,), positions [m] (n, 3),
+    velocities [m/s] (n, 3); set j is rows starts[j]:starts[j + 1] (starts (k + 1,), from 0 to n)."""
+    return _rigid_states(np.asarray(masses, dtype=np.float64), np.asarray(x, dtype=np.float64),
+                         np.asarray(v, dtype=np.float64), _segments(starts, len(masses)))[0]
+
+
+def _rigid_states(m, x, v, starts, pose=None):
+    """(RigidStates, the poses recentred on their own mass centroids (n, 3) or None) of :func:`rigid_states`;
+    with ``pose`` (n, 3) also the Kabsch matrices A = sum m r p^T (k, 3, 3) (else None)."""
+    mass = np.add.reduceat(m, starts[:-1])
+    if not (mass > 0.0).all():
+        raise ValueError(f"rigid_state: vertex set {int(np.argmin(mass > 0.0))} has no mass")
+    columns = [x, v] if pose is None else [x, v, pose]
+    firsts = _set_products(m, np.concatenate(columns, axis=1), starts) / mass[:, None]
+    centroid, momentum = firsts[:, 0:3], mass[:, None] * firsts[:, 3:6]
+    r = x - _rows(centroid, starts)
+    columns = [r, v]
+    p = None
+    if pose is not None:
+        p = pose - _rows(firsts[:, 6:9], starts)
+        columns.append(p)
+    seconds = _set_products(m[:, None] * r, np.concatenate(columns, axis=1), starts)
+    second = seconds[:, :, 0:3]
+    inertia = np.trace(second, axis1=1, axis2=2)[:, None, None] * np.eye(3) - second
+    states = RigidStates(mass, centroid, momentum, _axial(seconds[:, :, 3:6]), inertia, r)
+    return states, p, (None if pose is None else seconds[:, :, 6:9])
 
 
 def _axial(M: np.ndarray) -> np.ndarray:
-    """The axial vector (3,) of the antisymmetric part of M = sum_i w_i r_i v_i^T (3, 3): sum_i w_i r_i x v_i.
-    One matrix product instead of a cross product per row (np.cross on a character's few hundred rows costs
-    about 86 us of call overhead, measured: 1.8 s of a 100-character frame's 21,370 calls)."""
-    return np.array([M[1, 2] - M[2, 1], M[2, 0] - M[0, 2], M[0, 1] - M[1, 0]])
+    """The axial vectors (k, 3) of the antisymmetric parts of M_j = sum_i w_i r_i v_i^T (k, 3, 3):
+    sum_i w_i r_i x v_i, from one reduction of the outer products instead of a cross product per row
+    (np.cross on a character's few hundred rows costs about 86 us of call overhead, measured: 1.8 s of a
+    100-character frame's 21,370 calls)."""
+    return np.stack([M[:, 1, 2] - M[:, 2, 1], M[:, 2, 0] - M[:, 0, 2], M[:, 0, 1] - M[:, 1, 0]], axis=1)
 
 
-def _spin(omega: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """omega x r_i for every row of r (n, 3), as r W^T with W the cross-product matrix of omega (3,)."""
-    wx, wy, wz = omega
-    return r @ np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]).T
+def _solve_inertias(inertia: np.ndarray, torque_like: np.ndarray) -> np.ndarray:
+    """:func:`solve_inertia` for (k, 3, 3) and (k, 3)."""
+    trace = np.trace(inertia, axis1=1, axis2=2)
+    regularised = inertia + INERTIA_REGULARISATION * trace[:, None, None] * np.eye(3)
+    return np.linalg.solve(regularised, torque_like[:, :, None])[:, :, 0]
 
 
 def best_rotation(masses, x, q, *, yaw_only: bool = False) -> np.ndarray:
@@ -95,17 +156,24 @@ def best_rotation(masses, x, q, *, yaw_only: bool = False) -> np.ndarray:
     """
     m = np.asarray(masses, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
-    q = np.asarray(q, dtype=np.float64)
-    r = x - m @ x / m.sum()
-    p = q - m @ q / m.sum()
-    A = (m[:, None] * r).T @ p
-    if yaw_only:
-        theta = np.arctan2(A[0, 2] - A[2, 0], A[0, 0] + A[2, 2])
-        c, s = np.cos(theta), np.sin(theta)
-        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    starts = np.array([0, len(m)])
+    _, _, A = _rigid_states(m, x, np.zeros_like(x), starts, np.asarray(q, dtype=np.float64))
+    return _rotations(A, np.array([yaw_only]))[0]
+
+
+def _rotations(A: np.ndarray, yaw_only: np.ndarray) -> np.ndarray:
+    """:func:`best_rotation` (k, 3, 3) from the Kabsch matrices A (k, 3, 3), yaw only where ``yaw_only`` (k,)."""
     U, _, Vt = np.linalg.svd(A)
-    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    return U @ np.diag([1.0, 1.0, d]) @ Vt
+    d = np.sign(np.linalg.det(U @ Vt))
+    d[d == 0.0] = 1.0
+    R = (U * np.stack([np.ones_like(d), np.ones_like(d), d], axis=1)[:, None, :]) @ Vt  # U diag(1, 1, d) V^T
+    if yaw_only.any():
+        theta = np.arctan2(A[:, 0, 2] - A[:, 2, 0], A[:, 0, 0] + A[:, 2, 2])
+        c, s = np.cos(theta), np.sin(theta)
+        zero, one = np.zeros_like(c), np.ones_like(c)
+        yaw = np.stack([np.stack([c, zero, s], 1), np.stack([zero, one, zero], 1), np.stack([-s, zero, c], 1)], 1)
+        R = np.where(yaw_only[:, None, None], yaw, R)
+    return R
 
 
 @dataclass(frozen=True)
@@ -130,17 +198,36 @@ def place_animation(masses, x, v, pose, pose_velocity, *, yaw_only: bool = False
     match_momentum: correct the velocities so their linear and angular momentum equal the simulation's.
     """
     m = np.asarray(masses, dtype=np.float64)
+    positions, velocities, rotations, states = place_animations(
+        m, x, v, pose, pose_velocity, np.array([0, len(m)]), yaw_only=np.array([yaw_only]),
+        match_momentum=match_momentum, active=active)
+    rigid = RigidState(float(states.mass[0]), states.centroid[0], states.momentum[0], states.angular_momentum[0],
+                       states.inertia[0])
+    return Placement(positions, velocities, rotations[0], rigid.centroid, rigid)
+
+
+def place_animations(masses, x, v, pose, pose_velocity, starts, *, yaw_only, match_momentum: bool = True,
+                     active=None):
+    """:func:`place_animation` for k characters stored one after another (rows starts[j]:starts[j + 1] are
+    character j, starts (k + 1,)), with a few small matrix products per character and the rest as whole-crowd
+    array operations. yaw_only (k,) bool. Returns (positions [m] (n, 3), velocities [m/s] (n, 3), rotations
+    (k, 3, 3), the simulation's :class:`RigidStates`). Each character's result depends only on its own rows."""
+    m = np.asarray(masses, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
-    pose = np.asarray(pose, dtype=np.float64)
+    starts = _segments(starts, len(m))
     weights = m if active is None else np.where(np.asarray(active, dtype=bool), m, 0.0)
-    rigid = rigid_state(weights, x, v)
-    rotation = best_rotation(weights, x, pose, yaw_only=yaw_only)
-    local = pose - weights @ pose / rigid.mass
-    positions = local @ rotation.T + rigid.centroid
-    velocities = np.asarray(pose_velocity, dtype=np.float64) @ rotation.T
+    states, local, A = _rigid_states(weights, x, np.asarray(v, dtype=np.float64), starts,
+                                     np.asarray(pose, dtype=np.float64))
+    rotations = _rotations(A, np.asarray(yaw_only, dtype=bool))
+    u = np.asarray(pose_velocity, dtype=np.float64)
+    positions, velocities = np.empty_like(x), np.empty_like(x)
+    for j, R in enumerate(rotations):
+        a, b = starts[j], starts[j + 1]
+        positions[a:b] = local[a:b] @ R.T + states.centroid[j]
+        velocities[a:b] = u[a:b] @ R.T
     if match_momentum:
-        velocities = velocities + (rigid.momentum - weights @ velocities) / rigid.mass
-        r = x - rigid.centroid
-        missing = rigid.angular_momentum - _axial((weights[:, None] * r).T @ velocities)
-        velocities = velocities + _spin(solve_inertia(rigid.inertia, missing), r)
-    return Placement(positions, velocities, rotation, rigid.centroid, rigid)
+        drift = (states.momentum - _set_products(weights, velocities, starts)) / states.mass[:, None]
+        velocities += _rows(drift, starts)
+        missing = states.angular_momentum - _axial(_set_products(weights[:, None] * states.r, velocities, starts))
+        velocities += np.cross(_rows(_solve_inertias(states.inertia, missing), starts), states.r)
+    return positions, velocities, rotations, states

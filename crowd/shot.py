@@ -30,7 +30,7 @@ from cycles.sampling import sample_frames, sample_frames_and_velocities
 from .assets import MIRROR, Asset, AssetCycle, load_asset, transformed_character
 from .character import Character
 from .config import ConfigError
-from .rigid import place_animation, rigid_state
+from .rigid import place_animations, rigid_state
 from .run_checks import (MAX_SUBSTEPS_PER_FRAME, check_frame_state, placement_overlap, run_failures, setup_failures,
                          substep_blowup, substep_culprit)
 from .scene import CharacterConfig, Scene, scene_to_json
@@ -42,6 +42,24 @@ def _yaw(degrees: float) -> np.ndarray:
     t = math.radians(degrees)
     c, s = math.cos(t), math.sin(t)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def instance_poses(instances, t: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:meth:`Instance.pose` of every instance at shot time t, bit for bit, with one cycle sampling per cycle
+    for all the instances that share it (a crowd of a few variants: a few samplings per substep, not one per
+    character)."""
+    groups: dict[int, list[int]] = {}
+    for n, i in enumerate(instances):
+        groups.setdefault(id(i.cycle), []).append(n)
+    out: list = [None] * len(instances)
+    for members in groups.values():
+        c = instances[members[0]].cycle
+        tau = np.array([instances[n].local_time(t) for n in members])
+        q, u = sample_frames_and_velocities(c.tet_frames, tau, fps=c.fps, loop=c.loop, interpolation="catmull_rom")
+        for k, n in enumerate(members):
+            i = instances[n]
+            out[n] = (q[k] @ i.linear.T, i.config.speed * (u[k] @ i.linear.T))
+    return out
 
 
 @dataclass(eq=False)
@@ -86,8 +104,9 @@ class Instance:
         """The animation's own global placement: the layout heading and position."""
         return q @ self.rotation.T + np.asarray(self.config.position), u @ self.rotation.T
 
-    def rest_stretch(self, t: float) -> np.ndarray:
-        """Fp^-1 per tet (tet_count, 3, 3) at shot time t: authored frames blended linearly in time."""
+    def rest_stretch(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """Fp^-1 per tet (tet_count, 3, 3) at shot time t: authored frames blended linearly in time; written into
+        ``out`` (tet_count, 3, 3) float64 when given (the same bits, without a new array per substep)."""
         c = self.cycle
         count = len(c.rest_stretch)
         u = self.local_time(t) * c.fps
@@ -95,10 +114,14 @@ class Instance:
         first = int(math.floor(u))
         blend = u - first
         second = (first + 1) % count if c.loop else min(first + 1, count - 1)
-        values = c.rest_stretch[first] if blend == 0.0 else (1.0 - blend) * c.rest_stretch[first] + \
-            blend * c.rest_stretch[second]
+        values = np.empty(c.rest_stretch[first].shape) if out is None else out
+        if blend == 0.0:
+            values[...] = c.rest_stretch[first]
+        else:
+            np.multiply(c.rest_stretch[first], 1.0 - blend, out=values)
+            values += blend * c.rest_stretch[second]
         if self.linear[0, 0] < 0.0:  # mirrored: M Fp M
-            values = values * np.outer(np.diag(MIRROR), np.diag(MIRROR))
+            values *= np.outer(np.diag(MIRROR), np.diag(MIRROR))
         return values
 
 
@@ -544,31 +567,53 @@ class Shot:
         return index
 
     def _set_rest_state(self, control, t: float, rest_weight) -> None:
-        values = np.empty((self.model.tet_count, 3, 3))
+        values = getattr(self, "_rest_values", None)  # one buffer for every substep
+        if values is None:
+            values = self._rest_values = np.empty((self.model.tet_count, 3, 3))
         for i, weight in zip(self.instances, rest_weight):
             if not i.config.settings.rest_state:
                 values[i.tet_slice] = np.eye(3)
-                continue
-            stretch = i.rest_stretch(t)
-            if weight is not None:  # painted: blend in log space toward the identity
+            elif weight is None:
+                i.rest_stretch(t, out=values[i.tet_slice])
+            else:  # painted: blend in log space toward the identity
                 from fem.rest_state import blend_rest_stretch
 
-                stretch = blend_rest_stretch(stretch, weight)
-            values[i.tet_slice] = stretch
+                values[i.tet_slice] = blend_rest_stretch(i.rest_stretch(t), weight)
         control.set_rest_stretch_inverse(values)
 
     def _place(self, x, v, masses, t: float, targets, target_velocities) -> None:
-        """The rigid layer on the stepped state: targets and target velocities for every character."""
-        for i in self.instances:
-            q, u = i.pose(t)
-            s = i.vertex_slice
+        """The rigid layer on the stepped state: targets and target velocities for every character, the crowd-mode
+        ones placed all at once (:func:`crowd.rigid.place_animations`)."""
+        poses = instance_poses(self.instances, t)
+        crowd = []
+        for n, (i, (q, u)) in enumerate(zip(self.instances, poses)):
             if i.config.settings.mode == "crowd":
-                placed = place_animation(masses[s], x[s], v[s], q, u,
-                                         yaw_only=i.config.settings.orientation == "yaw")
-                targets[s], target_velocities[s] = placed.positions, placed.velocities
-                i.placement_rotation = placed.rotation
+                crowd.append(n)
             else:
-                targets[s], target_velocities[s] = i.placed_by_layout(q, u)
+                targets[i.vertex_slice], target_velocities[i.vertex_slice] = i.placed_by_layout(q, u)
+        if not crowd:
+            return
+        rows, starts, yaw = self._crowd_rows(crowd)
+        positions, velocities, rotations, _ = place_animations(
+            masses[rows], x[rows], v[rows], np.concatenate([poses[n][0] for n in crowd]),
+            np.concatenate([poses[n][1] for n in crowd]), starts, yaw_only=yaw)
+        targets[rows], target_velocities[rows] = positions, velocities
+        for n, rotation in zip(crowd, rotations):
+            self.instances[n].placement_rotation = rotation
+
+    def _crowd_rows(self, crowd: list[int]):
+        """(rows: the arena rows of the crowd-mode instances ``crowd``, in order, a slice where they are one run;
+        starts (k + 1,) of each instance in them; yaw-only flags (k,)), made once."""
+        key = tuple(crowd)
+        if getattr(self, "_crowd_layout", (None,))[0] != key:
+            slices = [self.instances[n].vertex_slice for n in crowd]
+            contiguous = all(a.stop == b.start for a, b in zip(slices, slices[1:]))
+            rows = (slice(slices[0].start, slices[-1].stop) if contiguous
+                    else np.concatenate([np.arange(s.start, s.stop) for s in slices]))
+            starts = np.cumsum([0] + [s.stop - s.start for s in slices])
+            yaw = np.array([self.instances[n].config.settings.orientation == "yaw" for n in crowd])
+            self._crowd_layout = (key, (rows, starts, yaw))
+        return self._crowd_layout[1]
 
     def _drive(self, control, x, v, masses) -> None:
         """Weak horizontal drive of crowd characters toward their layout position (a body acceleration)."""

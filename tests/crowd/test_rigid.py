@@ -135,3 +135,31 @@ def test_inactive_vertices_do_not_take_part(body):
     active[:10] = False
     placed = place_animation(m, x, v, pose, np.zeros_like(x), active=active)
     np.testing.assert_allclose(placed.velocities, 0.0, atol=1e-12)
+
+
+def test_many_characters_at_once_give_each_one_its_own_bits(body):
+    """place_animations on characters stored one after another: each gets exactly what it gets alone (the
+    shot places every crowd character in one call, and an MPI rank holds only some of them)."""
+    from crowd.rigid import place_animations
+
+    rng, pose, m = body
+    sizes, yaw = (400, 137, 260), (False, True, False)
+    bodies = []
+    for n, k in enumerate(sizes):
+        R = _rotation([0.2, 1.0, 0.1 * n], 0.5 + n)
+        p = pose[:k] * (1.0 + 0.1 * n)
+        x = (p + 0.05 * rng.normal(size=p.shape)) @ R.T + [3.0 * n, 0.5, -1.0]
+        bodies.append((m[:k], x, rng.normal(size=p.shape), p, 0.3 * rng.normal(size=p.shape)))
+    starts = np.cumsum([0, *sizes])
+    positions, velocities, rotations, states = place_animations(
+        *(np.concatenate([b[j] for b in bodies]) for j in range(5)), starts, yaw_only=np.array(yaw))
+    for n, (b, y) in enumerate(zip(bodies, yaw)):
+        alone = place_animation(*b, yaw_only=y)
+        rows = slice(starts[n], starts[n + 1])
+        assert np.array_equal(positions[rows], alone.positions), n
+        assert np.array_equal(velocities[rows], alone.velocities), n
+        assert np.array_equal(rotations[n], alone.rotation), n
+        assert np.array_equal(states.angular_momentum[n], alone.rigid.angular_momentum), n
+    assert rotations[1][1, 1] == 1.0  # the yaw-only one turned about +y only
+    with pytest.raises(ValueError, match="starts"):
+        place_animations(m, pose, pose, pose, pose, [0, 10, 10, len(m)], yaw_only=np.zeros(3, bool))

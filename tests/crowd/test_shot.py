@@ -123,3 +123,18 @@ def test_standing_on_the_ground_does_not_creep_or_sink(library, taichi_f64):
     assert settle.max() < 0.04 * HEIGHT
     assert abs(settle[24] - settle[12]) < 0.01 * HEIGHT  # not sinking further from one period to the next
     assert summary["per_character"][0]["max_local_deviation"] < 0.1 * HEIGHT
+
+
+def test_poses_sampled_per_cycle_are_each_instance_pose_bit_for_bit(library, taichi_f64):
+    """The substep samples each cycle once for all its characters (crowd.shot.instance_poses): the same bits as
+    each character's own Instance.pose, mirrored, scaled and time-shifted ones included."""
+    from crowd.shot import Shot, instance_poses
+
+    shot = Shot(_scene(library, [{"name": "a", "cycle": "sway"},
+                                 {"name": "b", "cycle": "sway", "offset": 0.13, "speed": 1.4, "position": [1.5, 0, 0]},
+                                 {"name": "c", "cycle": "sway", "mirror": True, "position": [-1.5, 0, 0]}]))
+    assert len({id(i.cycle) for i in shot.instances}) < len(shot.instances)  # some share a cycle
+    for t in (0.0, 0.37, 1.9):
+        for i, (q, u) in zip(shot.instances, instance_poses(shot.instances, t)):
+            alone = i.pose(t)
+            assert np.array_equal(q, alone[0]) and np.array_equal(u, alone[1]), (i.config.name, t)
