@@ -80,15 +80,15 @@ class RigidStates:
 
 def _segments(starts, n: int) -> np.ndarray:
     starts = np.asarray(starts, dtype=np.int64)
-    if starts.ndim != 1 or len(starts) < 2 or starts[0] != 0 or starts[-1] != n or (np.diff(starts) <= 0).any():
+    if starts.ndim != 1 or len(starts) < 2 or starts[0] != 0 or starts[-1] != n or (starts[1:] <= starts[:-1]).any():
         raise ValueError(f"rigid layer: starts must rise from 0 to the row count {n} with no empty set, "
                          f"got {starts.tolist()[:8]}")
     return starts
 
 
 def _rows(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Per-set values (k, ...) repeated onto their rows (n, ...)."""
-    return np.repeat(values, np.diff(starts), axis=0)
+    """Per-set values (k, ...) onto their rows: repeated (n, ...), or the one set's value (...) to broadcast."""
+    return values[0] if len(values) == 1 else np.repeat(values, np.diff(starts), axis=0)
 
 
 def _set_products(left: np.ndarray, right: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -166,7 +166,8 @@ def _rotations(A: np.ndarray, yaw_only: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(A)
     d = np.sign(np.linalg.det(U @ Vt))
     d[d == 0.0] = 1.0
-    R = (U * np.stack([np.ones_like(d), np.ones_like(d), d], axis=1)[:, None, :]) @ Vt  # U diag(1, 1, d) V^T
+    U[:, :, 2] *= d[:, None]
+    R = U @ Vt  # U diag(1, 1, d) V^T
     if yaw_only.any():
         theta = np.arctan2(A[:, 0, 2] - A[:, 2, 0], A[:, 0, 0] + A[:, 2, 2])
         c, s = np.cos(theta), np.sin(theta)
