@@ -112,8 +112,8 @@ def rigid_states(masses, x, v, starts) -> RigidStates:
 
 
 def _rigid_states(m, x, v, starts, pose=None):
-    """(RigidStates, the poses recentred on their own mass centroids (n, 3) or None) of :func:`rigid_states`;
-    with ``pose`` (n, 3) also the Kabsch matrices A = sum m r p^T (k, 3, 3) (else None)."""
+    """(RigidStates, p, A) for :func:`rigid_states`; with a reference ``pose`` (n, 3) also p, the poses recentred
+    on their own mass centroids (n, 3), and the Kabsch matrices A = sum m r p^T (k, 3, 3) (else None, None)."""
     mass = np.add.reduceat(m, starts[:-1])
     if not (mass > 0.0).all():
         raise ValueError(f"rigid_state: vertex set {int(np.argmin(mass > 0.0))} has no mass")
@@ -135,7 +135,7 @@ def _rigid_states(m, x, v, starts, pose=None):
 
 def _axial(M: np.ndarray) -> np.ndarray:
     """The axial vectors (k, 3) of the antisymmetric parts of M_j = sum_i w_i r_i v_i^T (k, 3, 3):
-    sum_i w_i r_i x v_i, from one reduction of the outer products instead of a cross product per row
+    sum_i w_i r_i x v_i, from the 3x3 products instead of a cross product per row
     (np.cross on a character's few hundred rows costs about 86 us of call overhead, measured: 1.8 s of a
     100-character frame's 21,370 calls)."""
     return np.stack([M[:, 1, 2] - M[:, 2, 1], M[:, 2, 0] - M[:, 0, 2], M[:, 0, 1] - M[:, 1, 0]], axis=1)
