@@ -118,13 +118,13 @@ def _rigid_states(m, x, v, starts, pose=None):
     if not (mass > 0.0).all():
         raise ValueError(f"rigid_state: vertex set {int(np.argmin(mass > 0.0))} has no mass")
     columns = [x, v] if pose is None else [x, v, pose]
-    firsts = _set_products(m, np.concatenate(columns, axis=1), starts) / mass[:, None]
-    centroid, momentum = firsts[:, 0:3], mass[:, None] * firsts[:, 3:6]
+    firsts = _set_products(m, np.concatenate(columns, axis=1), starts)  # sum m x, sum m v (, sum m q)
+    centroid, momentum = firsts[:, 0:3] / mass[:, None], firsts[:, 3:6]
     r = x - _rows(centroid, starts)
     columns = [r, v]
     p = None
     if pose is not None:
-        p = pose - _rows(firsts[:, 6:9], starts)
+        p = pose - _rows(firsts[:, 6:9] / mass[:, None], starts)
         columns.append(p)
     seconds = _set_products(m[:, None] * r, np.concatenate(columns, axis=1), starts)
     second = seconds[:, :, 0:3]

@@ -30,7 +30,7 @@ from cycles.sampling import sample_frames, sample_frames_and_velocities
 from .assets import MIRROR, Asset, AssetCycle, load_asset, transformed_character
 from .character import Character
 from .config import ConfigError
-from .rigid import place_animations, rigid_state
+from .rigid import place_animations, rigid_state, rigid_states
 from .run_checks import (MAX_SUBSTEPS_PER_FRAME, check_frame_state, placement_overlap, run_failures, setup_failures,
                          substep_blowup, substep_culprit)
 from .scene import CharacterConfig, Scene, scene_to_json
@@ -593,7 +593,7 @@ class Shot:
                 targets[i.vertex_slice], target_velocities[i.vertex_slice] = i.placed_by_layout(q, u)
         if not crowd:
             return
-        rows, starts, yaw = self._crowd_rows(crowd)
+        rows, starts, yaw = self._rows_of(crowd)
         positions, velocities, rotations, _ = place_animations(
             masses[rows], x[rows], v[rows], np.concatenate([poses[n][0] for n in crowd]),
             np.concatenate([poses[n][1] for n in crowd]), starts, yaw_only=yaw)
@@ -601,31 +601,37 @@ class Shot:
         for n, rotation in zip(crowd, rotations):
             self.instances[n].placement_rotation = rotation
 
-    def _crowd_rows(self, crowd: list[int]):
-        """(rows: the arena rows of the crowd-mode instances ``crowd``, in order, a slice where they are one run;
-        starts (k + 1,) of each instance in them; yaw-only flags (k,)), made once."""
-        key = tuple(crowd)
-        if getattr(self, "_crowd_layout", (None,))[0] != key:
-            slices = [self.instances[n].vertex_slice for n in crowd]
+    def _rows_of(self, members: list[int]):
+        """(rows: the arena rows of the instances ``members``, in order, a slice where they are one run; starts
+        (k + 1,) of each instance in them; yaw-only flags (k,)), made once per set of instances."""
+        key = tuple(members)
+        layouts = self.__dict__.setdefault("_row_layouts", {})
+        if key not in layouts:
+            slices = [self.instances[n].vertex_slice for n in members]
             contiguous = all(a.stop == b.start for a, b in zip(slices, slices[1:]))
             rows = (slice(slices[0].start, slices[-1].stop) if contiguous
                     else np.concatenate([np.arange(s.start, s.stop) for s in slices]))
             starts = np.cumsum([0] + [s.stop - s.start for s in slices])
-            yaw = np.array([self.instances[n].config.settings.orientation == "yaw" for n in crowd])
-            self._crowd_layout = (key, (rows, starts, yaw))
-        return self._crowd_layout[1]
+            yaw = np.array([self.instances[n].config.settings.orientation == "yaw" for n in members])
+            layouts[key] = (rows, starts, yaw)
+        return layouts[key]
 
     def _drive(self, control, x, v, masses) -> None:
-        """Weak horizontal drive of crowd characters toward their layout position (a body acceleration)."""
-        for i in self.instances:
-            s = i.config.settings
-            if i.config.settings.mode != "crowd" or not (s.drive_stiffness or s.drive_damping):
-                continue
-            rigid = rigid_state(masses[i.vertex_slice], x[i.vertex_slice], v[i.vertex_slice])
-            error = np.asarray(i.config.position) - rigid.centroid
-            accel = s.drive_stiffness * error - s.drive_damping * rigid.velocity
-            accel[1] = 0.0
-            control.set_body_acceleration(i.body, accel)
+        """Weak horizontal drive of crowd characters toward their layout position (a body acceleration), all
+        driven characters in one rigid-state call and one upload."""
+        driven = [n for n, i in enumerate(self.instances) if i.config.settings.mode == "crowd"
+                  and (i.config.settings.drive_stiffness or i.config.settings.drive_damping)]
+        if not driven:
+            return
+        rows, starts, _ = self._rows_of(driven)
+        rigid = rigid_states(masses[rows], x[rows], v[rows], starts)
+        settings = [self.instances[n].config.settings for n in driven]
+        stiffness = np.array([[s.drive_stiffness] for s in settings])
+        damping = np.array([[s.drive_damping] for s in settings])
+        error = np.array([self.instances[n].config.position for n in driven], dtype=np.float64) - rigid.centroid
+        accel = stiffness * error - damping * (rigid.momentum / rigid.mass[:, None])
+        accel[:, 1] = 0.0
+        control.set_body_accelerations([self.instances[n].body for n in driven], accel)
 
     def _emit(self, on_frame, index: int, t: float, state, control, targets, stats, frame: dict) -> None:
         x = state.positions()

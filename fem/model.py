@@ -420,8 +420,21 @@ class Control:
         self.vertex_pin_velocity.from_numpy(backend.to_real(vel))
 
     def set_body_acceleration(self, i_body: int, acceleration) -> None:
+        """External acceleration [m/s^2] (3,) of body ``i_body``, added to gravity."""
+        self.set_body_accelerations([i_body], [acceleration])
+
+    def set_body_accelerations(self, bodies, accelerations) -> None:
+        """External accelerations [m/s^2] (k, 3) of the bodies ``bodies`` (k,), in one upload; the others keep
+        theirs."""
+        bodies = np.asarray(bodies, dtype=np.int64).reshape(-1)
+        values = np.asarray(accelerations, dtype=np.float64).reshape(-1, 3)
+        if len(values) != len(bodies) or not np.isfinite(values).all() or \
+                ((bodies < 0) | (bodies >= self.model.body_count)).any():
+            raise ValueError(f"Control.set_body_accelerations: expected finite (k, 3) accelerations for k body "
+                             f"indices in [0, {self.model.body_count}), got {len(bodies)} bodies and values of "
+                             f"shape {np.shape(accelerations)}")
         acc = self.body_acceleration.to_numpy().astype(np.float64)
-        acc[i_body] = np.asarray(acceleration, np.float64)
+        acc[bodies] = values
         self.body_acceleration.from_numpy(backend.to_real(acc))
 
     def set_rest_stretch_inverse(self, values: np.ndarray) -> None:

@@ -138,3 +138,32 @@ def test_poses_sampled_per_cycle_are_each_instance_pose_bit_for_bit(library, tai
         for i, (q, u) in zip(shot.instances, instance_poses(shot.instances, t)):
             alone = i.pose(t)
             assert np.array_equal(q, alone[0]) and np.array_equal(u, alone[1]), (i.config.name, t)
+
+
+def test_the_drive_of_every_character_in_one_upload_is_each_ones_own(library, taichi_f64):
+    """Shot._drive: one rigid-state call and one upload for all driven characters; each gets k (p - c) - c_d v
+    horizontally from its own rigid state, and an undriven character keeps its acceleration."""
+    from crowd.shot import Shot
+
+    shot = Shot(_scene(library, [
+        {"name": "a", "cycle": "sway", "drive_stiffness": 2.0, "drive_damping": 0.5},
+        {"name": "b", "cycle": "sway", "position": [1.5, 0, 0]},
+        {"name": "c", "cycle": "sway", "position": [-1.5, 0, 1.0], "drive_stiffness": 3.0}]))
+    rng = np.random.default_rng(4)
+    model, control = shot.model, shot.model.control()
+    x = model.host_rest_positions + 0.1 * rng.standard_normal((model.vertex_count, 3))
+    v = rng.standard_normal((model.vertex_count, 3))
+    control.set_body_acceleration(1, (0.25, -0.5, 1.0))
+    shot._drive(control, x, v, model.host_mass)
+    got = control.body_acceleration.to_numpy()
+    for i in shot.instances:
+        s, rows = i.config.settings, i.vertex_slice
+        if not (s.drive_stiffness or s.drive_damping):
+            np.testing.assert_array_equal(got[i.body], [0.25, -0.5, 1.0])
+            continue
+        rigid = rigid_state(model.host_mass[rows], x[rows], v[rows])
+        want = s.drive_stiffness * (np.asarray(i.config.position) - rigid.centroid) - s.drive_damping * rigid.velocity
+        want[1] = 0.0
+        np.testing.assert_allclose(got[i.body], want, rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="set_body_accelerations"):
+        control.set_body_accelerations([0, 7], [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
