@@ -45,9 +45,10 @@ def _yaw(degrees: float) -> np.ndarray:
 
 
 def instance_poses(instances, t: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:meth:`Instance.pose` of every instance at shot time t, bit for bit, with one cycle sampling per cycle
-    for all the instances that share it (a crowd of a few variants: a few samplings per substep, not one per
-    character)."""
+    """(pose [m], velocity [m/s]) (vertex_count, 3) of every instance at shot time t, in its own frame
+    (:meth:`Instance.pose`), with one cycle sampling per cycle for all the instances that share it (a crowd of
+    a few variants: a few samplings per substep, not one per character); an instance's values do not depend
+    on which others are sampled with it."""
     groups: dict[int, list[int]] = {}
     for n, i in enumerate(instances):
         groups.setdefault(id(i.cycle), []).append(n)
@@ -87,9 +88,7 @@ class Instance:
 
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Cycle pose [m] and velocity [m/s] (vertex_count, 3) at shot time t, in the character's own frame."""
-        c, tau = self.cycle, np.array([self.local_time(t)])
-        q, u = sample_frames_and_velocities(c.tet_frames, tau, fps=c.fps, loop=c.loop, interpolation="catmull_rom")
-        return q[0] @ self.linear.T, self.config.speed * (u[0] @ self.linear.T)
+        return instance_poses([self], t)[0]
 
     def surface_detail(self, t: float) -> np.ndarray:
         """What the tets cannot show of the cycle's surface at shot time t, in its own frame (surface_count, 3):
