@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from fem.mesh import TetMesh
+from fem.mesh import determinants
 from fem.rest_state import rest_stretch_inverse
 
 from .character import Character, embedded_character
@@ -133,6 +134,11 @@ def cached_asset_cycle(character: Character, cycle, *, log_clamp: float, cache_d
             if (arrays["tet_frames"].shape != (frames, character.mesh.vertex_count, 3)
                     or arrays["rest_stretch"].shape != (frames, character.mesh.tet_count, 3, 3)):
                 raise ValueError("arrays do not match the mesh and the cycle")
+            # What the shot blends every substep without checking again (Control.set_rest_stretch_inverse with
+            # validate=False): finite targets and rest stretches of positive determinant, as computed.
+            if not (np.isfinite(arrays["tet_frames"]).all() and np.isfinite(arrays["rest_stretch"]).all()
+                    and (determinants(arrays["rest_stretch"].reshape(-1, 3, 3)) > 0.0).all()):
+                raise ValueError("a value is not finite or a rest stretch is not positive")
             return AssetCycle(name=cycle.name, fps=float(cycle.fps), loop=bool(cycle.loop),
                               surface_frames=np.asarray(cycle.frames, dtype=np.float64),
                               tet_frames=arrays["tet_frames"], rest_stretch=arrays["rest_stretch"],

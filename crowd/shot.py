@@ -578,7 +578,9 @@ class Shot:
                 from fem.rest_state import blend_rest_stretch
 
                 values[i.tet_slice] = blend_rest_stretch(i.rest_stretch(t), weight)
-        control.set_rest_stretch_inverse(values)
+        # Convex blends in time, mirror congruences and log-space powers of the cycles' rest stretches, which were
+        # checked (finite, positive determinant) when computed or read from the cache: positive definite.
+        control.set_rest_stretch_inverse(values, validate=False)
 
     def _place(self, x, v, masses, t: float, targets, target_velocities) -> None:
         """The rigid layer on the stepped state: targets and target velocities for every character, the crowd-mode

@@ -437,13 +437,18 @@ class Control:
         acc[bodies] = values
         self.body_acceleration.from_numpy(backend.to_real(acc))
 
-    def set_rest_stretch_inverse(self, values: np.ndarray) -> None:
-        """Fp^-1 per tet, shape (tet_count, 3, 3), symmetric positive definite."""
+    def set_rest_stretch_inverse(self, values: np.ndarray, *, validate: bool = True) -> None:
+        """Fp^-1 per tet, shape (tet_count, 3, 3), symmetric positive definite.
+
+        validate=False skips the finiteness and determinant checks (the shape is always checked), for a caller
+        whose values are positive definite by construction and checked where they came in: a crowd shot sets
+        convex blends of its cycles' rest stretches every substep (checked when the cycles are loaded), where
+        the two checks cost 8 ms a substep for 200k tets."""
         values = np.asarray(values, dtype=np.float64)
-        if values.shape != (self.model.tet_count, 3, 3) or not np.isfinite(values).all():
+        if values.shape != (self.model.tet_count, 3, 3) or (validate and not np.isfinite(values).all()):
             raise ValueError(f"Control.set_rest_stretch_inverse: expected finite (tet_count, 3, 3) = "
                              f"({self.model.tet_count}, 3, 3), got {values.shape}")
-        if (determinants(values) <= 0).any():
+        if validate and (determinants(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
         tk.upload_matrices(backend.to_real(values), self.tet_rest_stretch_inverse, self.model.serial_tets)
         self._derive_tet_constants()

@@ -68,3 +68,23 @@ def test_damaged_entry_is_recomputed_with_a_warning(asset, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _same(first, cached_asset_cycle(asset.character, cycle, log_clamp=0.7, cache_dir=tmp_path))
+
+
+@pytest.mark.parametrize("damage", ["nan", "flipped"])
+def test_entry_with_bad_values_is_recomputed_with_a_warning(asset, tmp_path, damage):
+    """A readable entry whose values are not what computing gives (a NaN, a rest stretch of negative
+    determinant) is computed again: the shot blends these every substep without checking them again."""
+    asset, _ = asset
+    cycle = asset.library.cycle("sway")
+    first = cached_asset_cycle(asset.character, cycle, log_clamp=0.6, cache_dir=tmp_path)
+    (entry,) = tmp_path.glob("*.npz")
+    with np.load(entry) as data:
+        arrays = {name: data[name].copy() for name in data.files}
+    if damage == "nan":
+        arrays["tet_frames"][2, 5, 1] = np.nan
+    else:
+        arrays["rest_stretch"][1, 3] = -arrays["rest_stretch"][1, 3]
+    np.savez(entry, **arrays)
+    with pytest.warns(RuntimeWarning, match="cycle cache .*not finite or a rest stretch is not positive"):
+        again = cached_asset_cycle(asset.character, cycle, log_clamp=0.6, cache_dir=tmp_path)
+    _same(first, again)
