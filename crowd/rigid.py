@@ -60,15 +60,13 @@ def solve_inertia(inertia: np.ndarray, torque_like: np.ndarray) -> np.ndarray:
 def rigid_state(masses, x, v) -> RigidState:
     """Rigid state of a vertex set: masses [kg] (n,), positions [m] (n, 3), velocities [m/s] (n, 3)."""
     m = np.asarray(masses, dtype=np.float64)
-    states = rigid_states(m, x, v, np.array([0, len(m)]))
-    return RigidState(float(states.mass[0]), states.centroid[0], states.momentum[0], states.angular_momentum[0],
-                      states.inertia[0])
+    return rigid_states(m, x, v, np.array([0, len(m)])).one(0)
 
 
 @dataclass(frozen=True)
 class RigidStates:
-    """:class:`RigidState` of k vertex sets at once, each field with a leading (k,) axis, and the lever arms
-    ``r`` = x - centroid [m] (n, 3) of every row."""
+    """:class:`RigidState` of k vertex sets at once, each field with a leading (k,) axis, the lever arms
+    ``r`` = x - centroid [m] (n, 3) of every row and ``weighted_r`` = m r [kg m] (n, 3)."""
 
     mass: np.ndarray
     centroid: np.ndarray
@@ -76,6 +74,12 @@ class RigidStates:
     angular_momentum: np.ndarray
     inertia: np.ndarray
     r: np.ndarray
+    weighted_r: np.ndarray
+
+    def one(self, j: int) -> RigidState:
+        """Set j's :class:`RigidState`."""
+        return RigidState(float(self.mass[j]), self.centroid[j], self.momentum[j], self.angular_momentum[j],
+                          self.inertia[j])
 
 
 def _segments(starts, n: int) -> np.ndarray:
@@ -126,10 +130,11 @@ def _rigid_states(m, x, v, starts, pose=None):
     if pose is not None:
         p = pose - _rows(firsts[:, 6:9] / mass[:, None], starts)
         columns.append(p)
-    seconds = _set_products(m[:, None] * r, np.concatenate(columns, axis=1), starts)
+    weighted = m[:, None] * r
+    seconds = _set_products(weighted, np.concatenate(columns, axis=1), starts)
     second = seconds[:, :, 0:3]
     inertia = np.trace(second, axis1=1, axis2=2)[:, None, None] * np.eye(3) - second
-    states = RigidStates(mass, centroid, momentum, _axial(seconds[:, :, 3:6]), inertia, r)
+    states = RigidStates(mass, centroid, momentum, _axial(seconds[:, :, 3:6]), inertia, r, weighted)
     return states, p, (None if pose is None else seconds[:, :, 6:9])
 
 
@@ -202,8 +207,7 @@ def place_animation(masses, x, v, pose, pose_velocity, *, yaw_only: bool = False
     positions, velocities, rotations, states = place_animations(
         m, x, v, pose, pose_velocity, np.array([0, len(m)]), yaw_only=np.array([yaw_only]),
         match_momentum=match_momentum, active=active)
-    rigid = RigidState(float(states.mass[0]), states.centroid[0], states.momentum[0], states.angular_momentum[0],
-                       states.inertia[0])
+    rigid = states.one(0)
     return Placement(positions, velocities, rotations[0], rigid.centroid, rigid)
 
 
@@ -229,6 +233,6 @@ def place_animations(masses, x, v, pose, pose_velocity, starts, *, yaw_only, mat
     if match_momentum:
         drift = (states.momentum - _set_products(weights, velocities, starts)) / states.mass[:, None]
         velocities += _rows(drift, starts)
-        missing = states.angular_momentum - _axial(_set_products(weights[:, None] * states.r, velocities, starts))
+        missing = states.angular_momentum - _axial(_set_products(states.weighted_r, velocities, starts))
         velocities += np.cross(_rows(_solve_inertias(states.inertia, missing), starts), states.r)
     return positions, velocities, rotations, states
