@@ -42,6 +42,9 @@ class BackendConfig:
 
 _config: BackendConfig | None = None
 
+#: Taichi's CPU worker threads pinned by :func:`init`, {thread id: core}.
+_pinned: dict[int, int] = {}
+
 #: Cap of Taichi's offline kernel cache [bytes] (:func:`kernel_cache_dir`). Kernels over the arena's fields
 #: are compiled for each Model, about 1.5 MB of cache each; Taichi's default cap of 100 MB held fewer than the
 #: test suite's, so its LRU cleaning evicted what the next run needed (a small Model's first step: 17 s
@@ -97,7 +100,7 @@ def _cheap_source_positions() -> None:
 
 
 def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = None, svd: str | None = None,
-         debug: bool = False, quiet: bool = True) -> BackendConfig:
+         debug: bool = False, quiet: bool = True, pin_threads: bool | None = None) -> BackendConfig:
     """Initialise Taichi once per process.
 
     Calling it again with the same settings (or ``threads=None``, ``svd=None``) is a no-op; different settings
@@ -106,9 +109,11 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
     arch: "cpu" (default) or "cuda". precision: "f32" or "f64". threads: CPU thread count; results are
     bitwise reproducible for a fixed count. svd: "lanes" (CPU only; the default there) or "scalar"
     (``ti.svd``; the default and only choice on CUDA), see :mod:`fem.svd_kernels`. quiet: keep Taichi's
-    banner off stdout.
+    banner off stdout. pin_threads: on the CPU, pin each worker thread to a core of its own where the threads
+    cover the process's allowed cores (:mod:`fem.affinity`; only speed changes); None (default) pins unless
+    the environment sets ``CROWDSIM_PIN_THREADS=0``. What was pinned: :func:`pinned_workers`.
     """
-    global _config, real
+    global _config, real, _pinned
     if arch not in ("cpu", "cuda"):
         raise ValueError(f"backend arch: expected 'cpu' or 'cuda', got {arch!r}")
     if precision not in ("f32", "f64"):
@@ -139,8 +144,20 @@ def init(*, arch: str = "cpu", precision: str = "f64", threads: int | None = Non
         ti.init(**kwargs)
     if not debug:
         _cheap_source_positions()
+    if pin_threads is None:
+        pin_threads = os.environ.get("CROWDSIM_PIN_THREADS", "1").strip() != "0"
+    _pinned = {}
+    if arch == "cpu" and pin_threads:
+        from .affinity import pin_worker_threads
+
+        _pinned = pin_worker_threads(kwargs["cpu_max_num_threads"]) or {}
     _config = wanted
     return _config
+
+
+def pinned_workers() -> dict[int, int]:
+    """{thread id: core} of the worker threads :func:`init` pinned (empty where none were)."""
+    return dict(_pinned)
 
 
 def reset() -> None:
@@ -152,10 +169,11 @@ def reset() -> None:
     ran after another one, and was found in the cache when a reset came between), so with a fresh runtime a
     module's kernels get the same keys whichever modules ran before it, and the next run finds them cached.
     """
-    global _config
+    global _config, _pinned
     if _config is not None:
         ti.reset()
         _config = None
+        _pinned = {}
 
 
 def to_real(array) -> np.ndarray:
