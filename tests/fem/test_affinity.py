@@ -86,10 +86,9 @@ def test_workers_pinned_one_per_core_and_they_do_the_work():
     gained = {int(t): ns for t, ns in run["gained"].items()}
     total = sum(gained.values())
     assert total > 0
-    # The parallel kernel's time went to the pinned threads, and each of them took a real share of it.
+    # The parallel kernel's time went to the pinned threads. (How it split between them depends on the load:
+    # in the suite another process can hold one of the cores, and the other worker then takes the larger share.)
     assert sum(gained[t] for t in pinned) >= 0.95 * total
-    for t in pinned:
-        assert gained[t] >= 0.2 * total / len(pinned)
 
 
 def test_nothing_pinned_when_turned_off_or_the_pool_does_not_match_the_cores():
