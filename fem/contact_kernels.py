@@ -54,14 +54,12 @@ def count_contacts(model: ti.template(), cons: ti.template()) -> ti.i32:
     return total
 
 
-@ti.kernel
-def contact_impulses(model: ti.template(), cons: ti.template(), rhs: ti.template(), applied: ti.template()):
-    """impulse = n . (A w - rhs) / m [m/s] for normal-constrained vertices: the constraint supplies the
-    momentum c with A w = rhs + c, so n . c > 0 when the surface pushes the vertex out."""
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        if cons.kind[i] == KIND_NORMAL:
-            cons.impulse[i] = cons.normal[i].dot(applied[i] - rhs[i]) / model.vertex_mass[i]
+@ti.func
+def contact_impulse(model: ti.template(), cons: ti.template(), i, applied, rhs):
+    """The impulse n . (A w - rhs) / m [m/s] of the normal-constrained vertex i, from ``applied`` = (A w)_i and
+    ``rhs`` = rhs_i: the constraint supplies the momentum c with A w = rhs + c, so n . c > 0 when the surface
+    pushes the vertex out."""
+    cons.impulse[i] = cons.normal[i].dot(applied - rhs) / model.vertex_mass[i]
 
 
 @ti.func
@@ -71,25 +69,24 @@ def _tangential(cons: ti.template(), i, v):
     return rel - n.dot(rel) * n
 
 
-@ti.kernel
-def friction_position(model: ti.template(), cons: ti.template(), w: ti.template()) -> ti.i32:
-    """Coulomb friction on v^{n+1/2}; sticking vertices become fully constrained. Returns their count."""
+@ti.func
+def friction_position(cons: ti.template(), w: ti.template(), i):
+    """Coulomb friction on vertex i's v^{n+1/2} (``w``) from its impulse, if it is normal-constrained; a
+    sticking vertex becomes fully constrained. Returns 1 if it sticks, else 0."""
     sticking = 0
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        if cons.kind[i] == KIND_NORMAL:
-            vt = _tangential(cons, i, w[i])
-            speed = vt.norm()
-            budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
-            if speed <= budget:
-                w[i] -= vt
-                cons.kind[i] = KIND_FULL
-                cons.velocity[i] = w[i]
-                cons.contact[i] = 2
-                sticking += 1
-            else:
-                w[i] -= vt * (budget / speed)
-                cons.contact[i] = 1
+    if cons.kind[i] == KIND_NORMAL:
+        vt = _tangential(cons, i, w[i])
+        speed = vt.norm()
+        budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+        if speed <= budget:
+            w[i] -= vt
+            cons.kind[i] = KIND_FULL
+            cons.velocity[i] = w[i]
+            cons.contact[i] = 2
+            sticking = 1
+        else:
+            w[i] -= vt * (budget / speed)
+            cons.contact[i] = 1
     return sticking
 
 
@@ -112,16 +109,14 @@ def velocity_constraints(model: ti.template(), control: ti.template(), cons: ti.
                 cons.velocity[i] = n.dot(target) * n
 
 
-@ti.kernel
-def friction_velocity(model: ti.template(), control: ti.template(), cons: ti.template(), v: ti.template()):
-    """Kinetic or static friction on v^{n+1} of the sliding vertices, from the velocity update's impulse."""
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        if control.vertex_pinned[i] == 0 and cons.kind[i] == KIND_NORMAL:
-            vt = _tangential(cons, i, v[i])
-            speed = vt.norm()
-            budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
-            if speed <= budget:
-                v[i] -= vt
-            else:
-                v[i] -= vt * (budget / speed)
+@ti.func
+def friction_velocity(control: ti.template(), cons: ti.template(), v: ti.template(), i):
+    """Kinetic or static friction on vertex i's v^{n+1} if it slides, from the velocity update's impulse."""
+    if control.vertex_pinned[i] == 0 and cons.kind[i] == KIND_NORMAL:
+        vt = _tangential(cons, i, v[i])
+        speed = vt.norm()
+        budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+        if speed <= budget:
+            v[i] -= vt
+        else:
+            v[i] -= vt * (budget / speed)

@@ -86,7 +86,7 @@ def _elastic_corner_forces(model: ti.template(), control: ti.template(), t, B, U
     P = U @ ti.Matrix([[p_hat[0], 0.0, 0.0], [0.0, p_hat[1], 0.0], [0.0, 0.0, p_hat[2]]]) @ V.transpose()
     volume = control.tet_volume[t]
     if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
-        tet_u[t] = U  # the diagonal damping model works in this frame; Green damping recomputes F
+        tet_u[t] = U  # the diagonal damping model works in this frame (Green damping: F, green_damping_frames)
         tet_v[t] = V
     _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
 
@@ -208,9 +208,20 @@ def _lane_scratch(model):
     return svd
 
 
+@ti.kernel
+def green_damping_frames(model: ti.template(), control: ti.template(), x: ti.template(), tet_u: ti.template()):
+    """F = Ds B at positions ``x`` of every tet with Green damping into ``tet_u`` (where diagonal damping keeps
+    U): the damping products of the solves at the same ``x`` read it instead of forming F again."""
+    ti.loop_config(serialize=model.serial_tets)
+    for t in range(model.tet_count):
+        if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 1:
+            tet_u[t] = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
+
+
 def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     """SVD and elastic corner forces of every tet at positions ``x`` into ``tet_force`` (tet_count, 4) [N];
-    keeps U, V in ``tet_u``, ``tet_v`` (tet_count, 3, 3) where diagonal damping needs them.
+    keeps the damping frames at ``x`` in ``tet_u``, ``tet_v`` (tet_count, 3, 3): U, V where diagonal damping
+    needs them, F in ``tet_u`` for Green damping (:func:`green_damping_frames`).
 
     With ``backend.config().svd == "lanes"``, per tet (``model.tet_lanes``): the lane tets (:mod:`fem.lanes`:
     stable neo-Hookean without an SVD, corotated without diagonal damping) write their corner forces to
@@ -219,6 +230,8 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     a (21, tet_count) scratch; those that need none :func:`elastic_tet_forces_invariant`. Else one ``ti.svd``
     kernel. Each pass runs only if some tet takes it.
     """
+    if model.has_green_damping:
+        green_damping_frames(model, control, x, tet_u)
     if backend.config().svd != "lanes":
         elastic_tet_forces_scalar(model, control, x, tet_u, tet_v, tet_force)
         return
@@ -251,10 +264,12 @@ def elastic_corner_forces(model, tet_force):
 
 
 @ti.func
-def damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
-                           tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template(), t):
+def damping_corner_forces(model: ti.template(), control: ti.template(), w: ti.template(), tet_u: ti.template(),
+                          tet_v: ti.template(), tet_force: ti.template(), t):
     """Corner forces of tet t's damping stress for velocities ``w``: with c = (2 beta V0', alpha V0'),
-    G = -(c0 e + c1 tr(e) I) in the damping model's frame, mapped back and times B^T."""
+    G = -(c0 e + c1 tr(e) I) in the damping model's frame, mapped back and times B^T. The frame is that of the
+    last elastic pass (:func:`elastic_tet_forces`): U, V in ``tet_u``, ``tet_v`` for diagonal damping, F in
+    ``tet_u`` for Green damping."""
     c = control.tet_damping_coefficients[t]
     G = ti.Matrix.zero(float, 3, 3)
     if c[0] > 0.0 or c[1] > 0.0:
@@ -270,7 +285,7 @@ def damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.te
             e = 0.5 * (r + r.transpose())
             P = U @ (c[0] * e + c[1] * e.trace() * eye) @ V.transpose()
         else:
-            F = _edge_matrix(x, idx) @ B
+            F = tet_u[t]
             r = F.transpose() @ f_dot
             e = 0.5 * (r + r.transpose())
             P = F @ (c[0] * e + c[1] * e.trace() * eye)
@@ -279,20 +294,20 @@ def damping_corner_forces(model: ti.template(), control: ti.template(), x: ti.te
 
 
 @ti.func
-def damping_pass(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
-                 tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
+def damping_pass(model: ti.template(), control: ti.template(), w: ti.template(), tet_u: ti.template(),
+                 tet_v: ti.template(), tet_force: ti.template()):
     """The loop of :func:`damping_tet_forces`, for kernels that fuse it with other work."""
     ti.loop_config(serialize=model.serial_tets)
     for t in range(model.tet_count):
-        damping_corner_forces(model, control, x, w, tet_u, tet_v, tet_force, t)
+        damping_corner_forces(model, control, w, tet_u, tet_v, tet_force, t)
 
 
 @ti.kernel
-def damping_tet_forces(model: ti.template(), control: ti.template(), x: ti.template(), w: ti.template(),
-                       tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
-    """Corner forces D(x) w of the damping stress for velocities ``w`` at positions ``x``; U, V frozen
-    from the last :func:`elastic_tet_forces` call at the same ``x``."""
-    damping_pass(model, control, x, w, tet_u, tet_v, tet_force)
+def damping_tet_forces(model: ti.template(), control: ti.template(), w: ti.template(), tet_u: ti.template(),
+                       tet_v: ti.template(), tet_force: ti.template()):
+    """Corner forces D(x) w of the damping stress for velocities ``w``, at the positions x of the last
+    :func:`elastic_tet_forces` call (whose frames ``tet_u``, ``tet_v`` hold)."""
+    damping_pass(model, control, w, tet_u, tet_v, tet_force)
 
 
 @ti.kernel

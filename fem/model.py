@@ -184,6 +184,8 @@ class Model:
         self.host_tet_needs_svd = (np.isin(self.host_material_kind, (0, 1))
                                    | ((self.host_damping > 0.0) & (self.host_damping_model == 0)))
         self.needs_svd = bool(self.host_tet_needs_svd.any())
+        #: Whether some tet has Green damping (its damping products read F from the last elastic pass).
+        self.has_green_damping = bool(((self.host_damping > 0.0) & (self.host_damping_model == 1)).any())
         #: Per tet: whether its elastic forces come from the SIMD lanes (:mod:`fem.lanes`: stable neo-Hookean
         #: tets that need no SVD, and corotated tets without diagonal damping, on the CPU), again per tet so a
         #: body takes the same path in any arena. The other tets that need no SVD take the scalar invariant

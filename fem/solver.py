@@ -68,7 +68,8 @@ class DampingScratch:
     """The damping solves' scratch (solver-owned; :mod:`fem.solver_kernels`), one object so a CG iteration
     is one launch with few arguments.
 
-    Per tet: ``tet_u``, ``tet_v`` (tet_count, 3, 3), the SVD frames of diagonal damping; ``tet_force``
+    Per tet: ``tet_u``, ``tet_v`` (tet_count, 3, 3), the damping frames of the last elastic pass (U and V of
+    the SVD for diagonal damping, F in ``tet_u`` for Green damping); ``tet_force``
     (tet_count, 4, 3) [N], corner forces. Per vertex (vertex_count, 3): ``rhs``, the solution ``w`` [m/s],
     the residual ``r``, ``z`` = M^-1 r, the direction ``p`` and ``ap`` = A p; ``vertex_term``,
     ``vertex_aux`` (vertex_count,), the terms of the fixed-order sums. Per chunk: ``chunk``, ``chunk_aux``.
@@ -130,7 +131,7 @@ class Solver:
         V, T, B, C = model.vertex_count, model.tet_count, model.body_count, model.chunk_count
         cg = self._cg = DampingScratch(V, T, B, C)
         self._tet_u, self._tet_v, self._tet_force = cg.tet_u, cg.tet_v, cg.tet_force
-        self._rhs, self._w, self._ap = cg.rhs, cg.w, cg.ap
+        self._w = cg.w
         self._vertex_term = cg.vertex_term
         self._chunk_flag = ti.field(ti.i32, C)
         self._tet_energy = ti.field(float, T)
@@ -170,7 +171,7 @@ class Solver:
         # is the damping's alone: no net force or torque, and with the mass preconditioner CG keeps it so, so
         # momentum and angular momentum are exact however early CG stops; and what CG leaves unresolved is a
         # share of the damping only, not of the elastic and gravity kick (a free fall is exact).
-        it_pos = self._solve_damping(control, state_in.x, self._w, h)
+        it_pos = self._solve_damping(control, self._w, h)
         contacts = 0
         for collider in colliders:
             collider.detect(m, cons, state_in.x, self._w, dt)
@@ -180,11 +181,9 @@ class Solver:
         # which bodies share the arena: arenas stepping together (MPI ranks) agree through self.agree.
         in_contact = self.agree(contacts > 0)
         if in_contact:
-            it_pos += self._solve_damping(control, state_in.x, self._w, h)
-            self._apply(control, state_in.x, self._w, h, self._ap, filtered=False)
-            ck.contact_impulses(m, cons, self._rhs, self._ap)
-            if self.agree(bool(ck.friction_position(m, cons, self._w))):
-                it_pos += self._solve_damping(control, state_in.x, self._w, h)
+            it_pos += self._solve_damping(control, self._w, h)
+            if self.agree(bool(sk.position_friction(m, control, cons, self._cg, h))):
+                it_pos += self._solve_damping(control, self._w, h)
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
             it_vol_pos = self.volume.project(control, cons, state_in.x, self._w, dt, correct_volume=True)
@@ -194,15 +193,13 @@ class Solver:
         x1 = self._x_new
         self._elastic(control, x1)
         # Initial guess: the explicit kick M^-1 rhs, as for the position solve (both in one launch).
-        sk.velocity_rhs(m, control, x1, state_in.v, self._force, *g, h, self._cg)
+        sk.velocity_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
         if in_contact:
             ck.velocity_constraints(m, control, cons)
-        it_vel = self._solve_damping(control, x1, self._w, h)
+        it_vel = self._solve_damping(control, self._w, h)
         tk.copy_vectors(self._w, state_out.v, m.serial_vertices)
         if in_contact:
-            self._apply(control, x1, self._w, h, self._ap, filtered=False)
-            ck.contact_impulses(m, cons, self._rhs, self._ap)
-            ck.friction_velocity(m, control, cons, state_out.v)
+            sk.velocity_friction(m, control, cons, self._cg, h, state_out.v)
         if self.volume is not None:
             it_vol_vel = self.volume.project(control, cons, self._x_new, state_out.v, dt, correct_volume=False)
             self.volume.last_iterations = (it_vol_pos, it_vol_vel)
@@ -265,8 +262,7 @@ class Solver:
     def damping_forces(self, state: State, control: Control) -> np.ndarray:
         """Damping forces D(x) v [N] at ``state``, shape (vertex_count, 3)."""
         self._elastic(control, state.x)
-        fk.damping_tet_forces(self.model, control, state.x, state.v, self._tet_u, self._tet_v,
-                              self._tet_force)
+        fk.damping_tet_forces(self.model, control, state.v, self._tet_u, self._tet_v, self._tet_force)
         fk.gather_vertex_forces(self.model, self._tet_force, self._force)
         return self._force.to_numpy().astype(np.float64)
 
@@ -309,23 +305,18 @@ class Solver:
     def _elastic(self, control: Control, x) -> None:
         fk.elastic_vertex_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_force, self._force)
 
-    def _apply(self, control: Control, x, vector, h: float, out, *, filtered: bool = True) -> None:
-        fk.damping_tet_forces(self.model, control, x, vector, self._tet_u, self._tet_v,
-                              self._tet_force)
-        sk.system_apply(self.model, self._constraints, self._tet_force, vector, h, out, filtered)
-
-    def _solve_damping(self, control: Control, x, guess, h: float) -> int:
-        """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body; returns the
-        iteration count."""
+    def _solve_damping(self, control: Control, guess, h: float) -> int:
+        """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body, at the positions x
+        of the last elastic pass (whose damping frames the products read); returns the iteration count."""
         m, cons, cg = self.model, self._constraints, self._cg
         if m.serial_tets and m.serial_vertices and m.serial_sums:
             # A small arena: the whole solve is one launch (its iterations cost microseconds of work, a launch
             # tens of them).
-            return int(sk.cg_solve(m, control, cons, x, guess, cg, h, self.cg_tolerance, self._cg_floor,
+            return int(sk.cg_solve(m, control, cons, guess, cg, h, self.cg_tolerance, self._cg_floor,
                                    self.cg_max_iterations))
-        if sk.cg_begin(m, control, cons, x, guess, cg, h, self.cg_tolerance, self._cg_floor) == 0:
+        if sk.cg_begin(m, control, cons, guess, cg, h, self.cg_tolerance, self._cg_floor) == 0:
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):
-            if sk.cg_iteration(m, control, cons, x, cg, h) == 0:
+            if sk.cg_iteration(m, control, cons, cg, h) == 0:
                 return iteration
         return self.cg_max_iterations

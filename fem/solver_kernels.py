@@ -13,7 +13,7 @@ the residual and search directions are filtered by the per-vertex projection.
 
 import taichi as ti
 
-from .contact_kernels import KIND_FULL, KIND_NORMAL, project
+from .contact_kernels import KIND_FULL, KIND_NORMAL, contact_impulse, friction_position, friction_velocity, project
 from .force_kernels import damping_corner_forces, damping_pass
 
 @ti.func
@@ -31,12 +31,33 @@ def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.templ
 
 
 @ti.kernel
-def system_apply(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(),
-                 h: float, out: ti.template(), filtered: ti.template()):
-    """out = M p - h D p (D p gathered from ``tet_force``), filtered by the constraints if ``filtered``."""
+def position_friction(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(),
+                      h: float) -> ti.i32:
+    """After the position solve in contact, in one launch: (M - h D) w of the solution cg.w (the damping frames
+    of the last elastic pass), each normal-constrained vertex's impulse from it and cg.rhs, and Coulomb
+    friction on cg.w (:func:`fem.contact_kernels.friction_position`). Returns the sticking vertices."""
+    damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
+    sticking = 0
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
-        out[i] = _apply_vertex(model, cons, tet_force, p, h, i, filtered)
+        if cons.kind[i] == KIND_NORMAL:
+            contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
+            sticking += friction_position(cons, cg.w, i)
+    return sticking
+
+
+@ti.kernel
+def velocity_friction(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(),
+                      h: float, v: ti.template()):
+    """After the velocity solve in contact, in one launch: each normal-constrained vertex's impulse from
+    (M - h D) w of the solution cg.w and cg.rhs, then friction on ``v`` (v^{n+1}, a copy of cg.w)
+    (:func:`fem.contact_kernels.friction_velocity`)."""
+    damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        if cons.kind[i] == KIND_NORMAL:
+            contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
+            friction_velocity(control, cons, v, i)
 
 
 @ti.func
@@ -75,8 +96,8 @@ def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template()
 
 
 @ti.func
-def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
-              guess: ti.template(), cg: ti.template(), h, tolerance, floor):
+def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
+              cg: ti.template(), h, tolerance, floor):
     """w = the initial ``guess`` with the constraints' prescribed components, r = S (rhs - A w), z = p = M^-1 r;
     per-body thresholds. Returns the number of bodies still active. ``cg`` is the solver's
     :class:`fem.solver.DampingScratch`.
@@ -90,7 +111,7 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         cg.w[i] = _constrained(cons, i, guess[i])
-    damping_pass(model, control, x, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
+    damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         res = project(cons, i, cg.rhs[i] - _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, True))
@@ -120,10 +141,10 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
 
 
 @ti.kernel
-def cg_begin(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
-             guess: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float) -> ti.i32:
+def cg_begin(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
+             cg: ti.template(), h: float, tolerance: float, floor: float) -> ti.i32:
     """The start of a damping solve (:func:`_cg_start`) in one launch; returns the bodies active."""
-    return _cg_start(model, control, cons, x, guess, cg, h, tolerance, floor)
+    return _cg_start(model, control, cons, guess, cg, h, tolerance, floor)
 
 
 @ti.func
@@ -135,8 +156,7 @@ def _chunk_sums(model: ti.template(), vertex_term: ti.template(), out: ti.templa
 
 
 @ti.func
-def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
-                  cg: ti.template(), h):
+def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(), h):
     """One CG iteration of every active body; returns the bodies still active.
 
     q = S (M - h D(x)) p (the damping product of the active bodies' tets, then the gather), alpha = rz /
@@ -147,7 +167,7 @@ def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.templat
     ti.loop_config(serialize=model.serial_tets)
     for t in range(model.tet_count):
         if cg.body_active[model.tet_body[t]] != 0:
-            damping_corner_forces(model, control, x, cg.p, cg.tet_u, cg.tet_v, cg.tet_force, t)
+            damping_corner_forces(model, control, cg.p, cg.tet_u, cg.tet_v, cg.tet_force, t)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         term = 0.0
@@ -200,24 +220,23 @@ def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.templat
 
 
 @ti.kernel
-def cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
-                 cg: ti.template(), h: float) -> ti.i32:
+def cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(),
+                 h: float) -> ti.i32:
     """One CG iteration (:func:`_cg_iteration`) in one launch; returns the bodies still active."""
-    return _cg_iteration(model, control, cons, x, cg, h)
+    return _cg_iteration(model, control, cons, cg, h)
 
 
 @ti.kernel
-def cg_solve(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
-             guess: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float,
-             max_iterations: ti.i32) -> ti.i32:
+def cg_solve(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
+             cg: ti.template(), h: float, tolerance: float, floor: float, max_iterations: ti.i32) -> ti.i32:
     """A whole damping solve in one launch, for an arena whose loops all run serially (every loop nested in
     the ``while`` is serial): the same iterations and bits as :func:`cg_begin`, then :func:`cg_iteration`
     until no body is active. Returns the iterations taken (``max_iterations`` if some body did not
     converge)."""
-    active = _cg_start(model, control, cons, x, guess, cg, h, tolerance, floor)
+    active = _cg_start(model, control, cons, guess, cg, h, tolerance, floor)
     iteration = 0
     while active > 0 and iteration < max_iterations:
-        active = _cg_iteration(model, control, cons, x, cg, h)
+        active = _cg_iteration(model, control, cons, cg, h)
         iteration += 1
     return iteration
 
@@ -244,19 +263,19 @@ def advance_positions(model: ti.template(), x0: ti.template(), w: ti.template(),
 
 
 @ti.kernel
-def velocity_rhs(model: ti.template(), control: ti.template(), x: ti.template(), v: ti.template(),
-                 force: ti.template(), gx: float, gy: float, gz: float, h: float, cg: ti.template()):
+def velocity_rhs(model: ti.template(), control: ti.template(), v: ti.template(), force: ti.template(),
+                 gx: float, gy: float, gz: float, h: float, cg: ti.template()):
     """cg.rhs = M w + h (f_elastic + M (g + a_body)) + h D(x) d for w = cg.w = v^{n+1/2} and d = v - w, and
     the velocity solve's initial guess cg.w = M^-1 rhs (the explicit half kick); cg.p holds d after.
 
     The right-hand side of the velocity update from v^{n+1/2}, where d = v^n - v^{n+1/2} makes the step's
-    damping trapezoidal; D(x) d goes through cg.tet_force with the frames of the last elastic pass at ``x``.
+    damping trapezoidal; D(x) d goes through cg.tet_force with the frames of the last elastic pass, at x.
     Vectors travel as scalars for the reason given in :func:`half_step_rhs`.
     """
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         cg.p[i] = v[i] - cg.w[i]
-    damping_pass(model, control, x, cg.p, cg.tet_u, cg.tet_v, cg.tet_force)
+    damping_pass(model, control, cg.p, cg.tet_u, cg.tet_v, cg.tet_force)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         m = model.vertex_mass[i]
