@@ -380,14 +380,14 @@ class Shot:
                     found, depth = self._resolve_contact(state, dt)
                     contacts += found
                     stats["max_depth"] = max(stats["max_depth"], depth)
-                x, v = state.positions(), state.velocities()
+                x, v = state.positions_and_velocities()
                 if not (np.isfinite(x).all() and np.isfinite(v).all()):  # before the rigid layer's SVDs
                     check_frame_state(self.instances, x, v, frame=frame)
                 self._place(x, v, masses, t_end, targets, target_velocities)
                 control.set_targets(positions=targets, velocities=target_velocities)
                 solver.apply_targets(state, control, dt)
                 self._drive(control, x, v, masses)
-            check_frame_state(self.instances, state.positions(), state.velocities(), frame=frame)
+            check_frame_state(self.instances, *state.positions_and_velocities(), frame=frame)
             if self.ranks.size > 1:  # the shot's numbers, not this rank's
                 contacts, stats["max_depth"] = self.ranks.sum(contacts), self.ranks.max(stats["max_depth"])
             stats["substeps"] += substeps

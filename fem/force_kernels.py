@@ -86,7 +86,7 @@ def _elastic_corner_forces(model: ti.template(), control: ti.template(), t, B, U
     P = U @ ti.Matrix([[p_hat[0], 0.0, 0.0], [0.0, p_hat[1], 0.0], [0.0, 0.0, p_hat[2]]]) @ V.transpose()
     volume = control.tet_volume[t]
     if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
-        tet_u[t] = U  # the diagonal damping model works in this frame (Green damping: F, green_damping_frames)
+        tet_u[t] = U  # the diagonal damping model works in this frame (Green damping: F, left by the elastic gather)
         tet_v[t] = V
     _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
 
@@ -208,20 +208,9 @@ def _lane_scratch(model):
     return svd
 
 
-@ti.kernel
-def green_damping_frames(model: ti.template(), control: ti.template(), x: ti.template(), tet_u: ti.template()):
-    """F = Ds B at positions ``x`` of every tet with Green damping into ``tet_u`` (where diagonal damping keeps
-    U): the damping products of the solves at the same ``x`` read it instead of forming F again."""
-    ti.loop_config(serialize=model.serial_tets)
-    for t in range(model.tet_count):
-        if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 1:
-            tet_u[t] = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
-
-
 def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     """SVD and elastic corner forces of every tet at positions ``x`` into ``tet_force`` (tet_count, 4) [N];
-    keeps the damping frames at ``x`` in ``tet_u``, ``tet_v`` (tet_count, 3, 3): U, V where diagonal damping
-    needs them, F in ``tet_u`` for Green damping (:func:`green_damping_frames`).
+    keeps U, V in ``tet_u``, ``tet_v`` (tet_count, 3, 3) where diagonal damping needs them.
 
     With ``backend.config().svd == "lanes"``, per tet (``model.tet_lanes``): the lane tets (:mod:`fem.lanes`:
     stable neo-Hookean without an SVD, corotated without diagonal damping) write their corner forces to
@@ -230,8 +219,6 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
     a (21, tet_count) scratch; those that need none :func:`elastic_tet_forces_invariant`. Else one ``ti.svd``
     kernel. Each pass runs only if some tet takes it.
     """
-    if model.has_green_damping:
-        green_damping_frames(model, control, x, tet_u)
     if backend.config().svd != "lanes":
         elastic_tet_forces_scalar(model, control, x, tet_u, tet_v, tet_force)
         return
@@ -249,9 +236,11 @@ def elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force) -> None:
 def elastic_vertex_forces(model, control, x, tet_u, tet_v, tet_force, out) -> None:
     """Elastic forces [N] of every vertex at positions ``x`` into ``out`` (vertex_count, 3):
     :func:`elastic_tet_forces`, then the gather of each tet's corners from ``tet_force`` or, for the lane
-    tets, from ``model.lanes.force``."""
+    tets, from ``model.lanes.force``. Leaves the damping frames at ``x`` for the damping products: U, V of
+    the diagonal-damped tets in ``tet_u``, ``tet_v``, F = Ds B of the Green-damped tets in ``tet_u`` (which
+    the products then read instead of forming F again)."""
     elastic_tet_forces(model, control, x, tet_u, tet_v, tet_force)
-    gather_elastic_vertex_forces(model, tet_force, model.lane_force, out)
+    gather_elastic_vertex_forces(model, control, x, tet_force, model.lane_force, tet_u, out)
 
 
 def elastic_corner_forces(model, tet_force):
@@ -323,17 +312,25 @@ def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti
 
 
 @ti.kernel
-def gather_elastic_vertex_forces(model: ti.template(), tet_force: ti.template(),
-                                 lane_force: ti.types.ndarray(ndim=1), out: ti.template()):
+def gather_elastic_vertex_forces(model: ti.template(), control: ti.template(), x: ti.template(),
+                                 tet_force: ti.template(), lane_force: ti.types.ndarray(ndim=1),
+                                 tet_u: ti.template(), out: ti.template()):
     """:func:`gather_vertex_forces` for the elastic pass: each vertex's corners of non-lane tets from
     ``tet_force``, then those of lane tets (``model.tet_lanes``, after ``model.vertex_incidence_split``) from
     the flat ``lane_force`` of :mod:`fem.lanes` (the corner at lane entry e, slot * 4 + corner, at 3 e).
+    In the same launch, where the arena has Green damping, F = Ds B at ``x`` of its Green-damped tets into
+    ``tet_u`` (the frame their damping products read).
 
     Every elastic gather of every arena is this one kernel, lane tets or not: Taichi compiles with fast math,
     and two kernels that add the same terms in the same order can still round differently (measured: a
     variant with a per-entry branch between the buffers, and one specialised to all-lane arenas, each differed
     in the last bits from the others), so one code path keeps a body's bits the same in any arena. On an arena
     without lane tets it gives the bits of :func:`gather_vertex_forces` (measured, f32 and f64)."""
+    if ti.static(model.has_green_damping):
+        ti.loop_config(serialize=model.serial_tets)
+        for t in range(model.tet_count):
+            if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 1:
+                tet_u[t] = _edge_matrix(x, model.tet_indices[t]) @ _shape_matrix(model, control, t)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         total = ti.Vector([0.0, 0.0, 0.0])

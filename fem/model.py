@@ -334,6 +334,13 @@ class State:
     def velocities(self) -> np.ndarray:
         return self._download(self.v)
 
+    def positions_and_velocities(self) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`positions`, :meth:`velocities`) in one launch: each (vertex_count, 3) float64."""
+        out = np.empty((2, self.vertex_count, 3), np.float64 if backend.real == ti.f64 else np.float32)
+        tk.download_vector_pairs(self.x, self.v, out, self.serial)
+        out = out.astype(np.float64, copy=False)
+        return out[0], out[1]
+
     def _download(self, field) -> np.ndarray:
         out = np.empty((self.vertex_count, 3), np.float64 if backend.real == ti.f64 else np.float32)
         tk.download_vectors(field, out, self.serial)
@@ -351,8 +358,7 @@ class State:
             tk.upload_vectors(backend.to_real(value), field, self.serial)
 
     def copy_from(self, other: "State") -> None:
-        tk.copy_vectors(other.x, self.x, self.serial)
-        tk.copy_vectors(other.v, self.v, self.serial)
+        tk.copy_vector_pairs(other.x, other.v, self.x, self.v, self.serial)
 
 
 @ti.data_oriented
@@ -464,14 +470,21 @@ class Control:
         """Target springs: positions [m] and velocities [m/s] (vertex_count, 3); stiffness [1/s^2] and
         damping [1/s] per unit mass, scalars or (vertex_count,), finite and >= 0. Omitted ones are kept."""
         n = self.model.vertex_count
-        for label, value, field, shape in (("positions", positions, self.vertex_target_position, (n, 3)),
-                                           ("velocities", velocities, self.vertex_target_velocity, (n, 3))):
+        given = []
+        for label, value, field in (("positions", positions, self.vertex_target_position),
+                                    ("velocities", velocities, self.vertex_target_velocity)):
             if value is None:
                 continue
             value = np.asarray(value, dtype=np.float64)
-            if value.shape != shape or not np.isfinite(value).all():
-                raise ValueError(f"Control.set_targets: {label}: expected finite values of shape {shape}, "
+            if value.shape != (n, 3) or not np.isfinite(value).all():
+                raise ValueError(f"Control.set_targets: {label}: expected finite values of shape {(n, 3)}, "
                                  f"got shape {value.shape}")
+            given.append((value, field))
+        if len(given) == 2:  # both in one launch (a crowd shot sets both every substep)
+            tk.upload_vector_pairs(backend.to_real(np.stack([given[0][0], given[1][0]])), self.vertex_target_position,
+                                   self.vertex_target_velocity, self.model.serial_vertices)
+        elif given:
+            value, field = given[0]
             tk.upload_vectors(backend.to_real(value), field, self.model.serial_vertices)
         for label, value, field in (("stiffness", stiffness, self.vertex_target_stiffness),
                                     ("damping", damping, self.vertex_target_damping)):

@@ -197,13 +197,12 @@ class Solver:
         if in_contact:
             ck.velocity_constraints(m, control, cons)
         it_vel = self._solve_damping(control, self._w, h)
-        tk.copy_vectors(self._w, state_out.v, m.serial_vertices)
         if in_contact:
-            sk.velocity_friction(m, control, cons, self._cg, h, state_out.v)
+            sk.velocity_friction(m, control, cons, self._cg, h)
         if self.volume is not None:
-            it_vol_vel = self.volume.project(control, cons, self._x_new, state_out.v, dt, correct_volume=False)
+            it_vol_vel = self.volume.project(control, cons, self._x_new, self._w, dt, correct_volume=False)
             self.volume.last_iterations = (it_vol_pos, it_vol_vel)
-        tk.copy_vectors(self._x_new, state_out.x, m.serial_vertices)
+        tk.copy_vector_pairs(self._x_new, self._w, state_out.x, state_out.v, m.serial_vertices)
         if targets and control.has_targets:
             sk.target_springs(m, control, state_out.x, state_out.v, dt)
         self.contact_count = int(contacts)

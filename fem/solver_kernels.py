@@ -48,16 +48,17 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
 
 @ti.kernel
 def velocity_friction(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(),
-                      h: float, v: ti.template()):
+                      h: float):
     """After the velocity solve in contact, in one launch: each normal-constrained vertex's impulse from
-    (M - h D) w of the solution cg.w and cg.rhs, then friction on ``v`` (v^{n+1}, a copy of cg.w)
-    (:func:`fem.contact_kernels.friction_velocity`)."""
+    (M - h D) w of the solution cg.w (v^{n+1}) and cg.rhs, then friction on cg.w
+    (:func:`fem.contact_kernels.friction_velocity`; a vertex's friction changes only its own w, after its
+    impulse is taken)."""
     damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL:
             contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
-            friction_velocity(control, cons, v, i)
+            friction_velocity(control, cons, cg.w, i)
 
 
 @ti.func

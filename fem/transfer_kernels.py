@@ -35,11 +35,36 @@ def download_vectors(field: ti.template(), out: ti.types.ndarray(ndim=2), serial
 
 
 @ti.kernel
-def copy_vectors(source: ti.template(), out: ti.template(), serial: ti.template()):
-    """out[i] = source[i] for two 3-vector fields of the same length."""
+def copy_vector_pairs(source_a: ti.template(), source_b: ti.template(), out_a: ti.template(), out_b: ti.template(),
+                      serial: ti.template()):
+    """out_a[i] = source_a[i] and out_b[i] = source_b[i], four 3-vector fields of one length, in one launch."""
     ti.loop_config(serialize=serial)
-    for i in range(out.shape[0]):
-        out[i] = source[i]
+    for i in range(out_a.shape[0]):
+        out_a[i] = source_a[i]
+        out_b[i] = source_b[i]
+
+
+@ti.kernel
+def download_vector_pairs(field_a: ti.template(), field_b: ti.template(), out: ti.types.ndarray(ndim=3),
+                          serial: ti.template()):
+    """out[0, i] = field_a[i] and out[1, i] = field_b[i] for two 3-vector fields of one length, out shape
+    (2, n, 3), in one launch."""
+    ti.loop_config(serialize=serial)
+    for i in range(field_a.shape[0]):
+        for d in ti.static(range(3)):
+            out[0, i, d] = field_a[i][d]
+            out[1, i, d] = field_b[i][d]
+
+
+@ti.kernel
+def upload_vector_pairs(values: ti.types.ndarray(ndim=3), out_a: ti.template(), out_b: ti.template(),
+                        serial: ti.template()):
+    """out_a[i] = values[0, i] and out_b[i] = values[1, i] for two 3-vector fields, values shape (2, n, 3),
+    in one launch."""
+    ti.loop_config(serialize=serial)
+    for i in range(out_a.shape[0]):
+        out_a[i] = ti.Vector([values[0, i, 0], values[0, i, 1], values[0, i, 2]])
+        out_b[i] = ti.Vector([values[1, i, 0], values[1, i, 1], values[1, i, 2]])
 
 
 @ti.kernel
