@@ -107,3 +107,39 @@ def test_split_target_pass_equals_the_fused_step(taichi_f64):
     assert np.array_equal(fused.positions(), split.positions())
     assert np.array_equal(fused.velocities(), split.velocities())
     assert not np.array_equal(fused.positions(), model.state().positions())
+
+
+def test_targets_set_together_or_apart_and_a_bad_one_changes_nothing(taichi_f64):
+    """Positions and velocities given together go up in one launch (the crowd's every substep): the fields must
+    hold each one where it belongs, as when given one at a time; a bad value in either is refused before
+    anything is written."""
+    mesh, model, _ = _single_tet_body()
+    rng = np.random.default_rng(7)
+    goal, speed = rng.standard_normal((2, model.vertex_count, 3))
+    together, apart = model.control(), model.control()
+    together.set_targets(positions=goal, velocities=speed)
+    apart.set_targets(positions=goal)
+    apart.set_targets(velocities=speed)
+    for control in (together, apart):
+        np.testing.assert_array_equal(control.vertex_target_position.to_numpy(), goal)
+        np.testing.assert_array_equal(control.vertex_target_velocity.to_numpy(), speed)
+    bad = speed.copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match="velocities"):
+        together.set_targets(positions=goal + 1.0, velocities=bad)
+    np.testing.assert_array_equal(together.vertex_target_position.to_numpy(), goal)
+
+
+def test_positions_and_velocities_in_one_download(taichi_f64):
+    mesh, model, _ = _single_tet_body()
+    state = model.state()
+    rng = np.random.default_rng(8)
+    x, v = rng.standard_normal((2, model.vertex_count, 3))
+    state.set(positions=x, velocities=v)
+    both = state.positions_and_velocities()
+    np.testing.assert_array_equal(both[0], x)
+    np.testing.assert_array_equal(both[1], v)
+    copy = model.state()
+    copy.copy_from(state)
+    np.testing.assert_array_equal(copy.positions(), x)
+    np.testing.assert_array_equal(copy.velocities(), v)
