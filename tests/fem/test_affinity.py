@@ -71,8 +71,9 @@ SCRIPT = textwrap.dedent('''
 
 
 def _run(threads: int, step: bool = False, **env) -> dict:
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(threads), "step" if step else "-"], cwd=ROOT, capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT), **env}, timeout=600)
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(threads), "step" if step else "-"], cwd=ROOT,
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT), **env},
+                         timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 

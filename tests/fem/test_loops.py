@@ -114,3 +114,28 @@ def test_auto_loops_follow_the_measured_handoff(taichi_f64):
     assert backend.serial_loop(10**9, 1e-9) is False  # a second of work is always worth the threads
     with pytest.raises(ValueError, match="loops"):
         builder.finalize(loops="threads")
+
+
+def test_auto_runs_a_probed_arena_serially_exactly_where_the_probe_measured_it_faster(taichi_f64, monkeypatch):
+    """An arena the hand-off model would give parallel loops is probed (:mod:`fem.solve_probe`): every loop
+    class becomes serial exactly where the probe's serial solve was the faster, and an arena above
+    PROBE_MAX_TETS keeps the model's choice unprobed."""
+    from fem import backend, solve_probe
+    from fem.generators import box_tet_mesh
+    from fem.materials import StableNeoHookean
+    from fem.model import TET_LOOP_SECONDS, ModelBuilder
+
+    builder = ModelBuilder()
+    builder.add_body(box_tet_mesh((10, 10, 10), (0.5, 0.5, 0.5)), StableNeoHookean(youngs_modulus=1e5,
+                     poisson_ratio=0.3, density=1000.0), damping=0.01)
+    assert not backend.serial_loop(6000, TET_LOOP_SECONDS)  # so the 6,000-tet box is probed
+    model = builder.finalize()
+    assert model.solve_probe is not None
+    serial_s, parallel_s = model.solve_probe
+    assert 0.0 < serial_s < 0.1 and 0.0 < parallel_s < 0.1  # seconds per probe iteration
+    all_serial = model.serial_tets and model.serial_vertices and model.serial_sums
+    assert all_serial == (serial_s <= parallel_s)
+    monkeypatch.setattr(solve_probe, "PROBE_MAX_TETS", 5000)
+    unprobed = builder.finalize()
+    assert unprobed.solve_probe is None
+    assert unprobed.serial_tets == backend.serial_loop(unprobed.tet_count, TET_LOOP_SECONDS)
