@@ -45,7 +45,7 @@ def _edge_matrix(x: ti.template(), idx):
 
 
 @ti.func
-def _store_corner_forces(tet_force: ti.template(), i_tet, G):
+def store_corner_forces(tet_force: ti.template(), i_tet, G):
     f1 = ti.Vector([G[0, 0], G[1, 0], G[2, 0]])
     f2 = ti.Vector([G[0, 1], G[1, 1], G[2, 1]])
     f3 = ti.Vector([G[0, 2], G[1, 2], G[2, 2]])
@@ -88,7 +88,7 @@ def _elastic_corner_forces(model: ti.template(), control: ti.template(), t, B, U
     if model.tet_damping[t] > 0.0 and model.tet_damping_model[t] == 0:
         tet_u[t] = U  # the diagonal damping model works in this frame (Green damping: F, left by the elastic gather)
         tet_v[t] = V
-    _store_corner_forces(tet_force, t, -volume * P @ B.transpose())
+    store_corner_forces(tet_force, t, -volume * P @ B.transpose())
 
 
 @ti.func
@@ -117,7 +117,7 @@ def _invariant_corner_forces(model: ti.template(), control: ti.template(), x: ti
     ic, J = _invariants(F)
     a, b = invariant_stress_coefficients(model.tet_material_kind[t], model.tet_material_parameters[t], ic, J)
     P = a * F + b * _cofactor(F)
-    _store_corner_forces(tet_force, t, -control.tet_volume[t] * P @ B.transpose())
+    store_corner_forces(tet_force, t, -control.tet_volume[t] * P @ B.transpose())
 
 
 @ti.func
@@ -279,7 +279,7 @@ def damping_corner_forces(model: ti.template(), control: ti.template(), w: ti.te
             e = 0.5 * (r + r.transpose())
             P = F @ (c[0] * e + c[1] * e.trace() * eye)
         G = -P @ B.transpose()
-    _store_corner_forces(tet_force, t, G)
+    store_corner_forces(tet_force, t, G)
 
 
 @ti.func

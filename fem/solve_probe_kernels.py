@@ -11,6 +11,8 @@ mass (V,), p, r, ap (V, 3), terms (V,), sums (64,).
 
 import taichi as ti
 
+from .force_kernels import store_corner_forces
+
 
 @ti.func
 def _iteration(tets: ti.template(), shape: ti.template(), frame: ti.template(), force: ti.template(),
@@ -24,14 +26,8 @@ def _iteration(tets: ti.template(), shape: ti.template(), frame: ti.template(), 
         dp = ti.Matrix.cols([p[idx[1]] - p[idx[0]], p[idx[2]] - p[idx[0]], p[idx[3]] - p[idx[0]]])
         rr = F.transpose() @ (dp @ B)
         e = 0.5 * (rr + rr.transpose())
-        G = -(F @ (0.02 * e + 0.01 * e.trace() * ti.Matrix.identity(float, 3))) @ B.transpose()
-        f1 = ti.Vector([G[0, 0], G[1, 0], G[2, 0]])
-        f2 = ti.Vector([G[0, 1], G[1, 1], G[2, 1]])
-        f3 = ti.Vector([G[0, 2], G[1, 2], G[2, 2]])
-        force[t, 0] = -(f1 + f2 + f3)
-        force[t, 1] = f1
-        force[t, 2] = f2
-        force[t, 3] = f3
+        store_corner_forces(force, t, -(F @ (0.02 * e + 0.01 * e.trace() * ti.Matrix.identity(float, 3)))
+                            @ B.transpose())
     ti.loop_config(serialize=serial)
     for i in range(mass.shape[0]):
         total = ti.Vector([0.0, 0.0, 0.0])
