@@ -142,7 +142,14 @@ def _arena(instances) -> "Model":
                          positions=x0, tet_parameters={k: v for k, v in instance.paint.items()
                                                        if k not in ("rest_weight", "target_stiffness",
                                                                     "target_damping")})
-    return builder.finalize()
+    model = builder.finalize()
+    serial = model.serial_tets and model.serial_vertices and model.serial_sums
+    how = "every loop serial, a damping solve per launch" if serial else "parallel loops"
+    if model.solve_probe is not None:
+        how += " (measured: {:.2f} ms serial, {:.2f} ms parallel per CG iteration)".format(
+            *(1e3 * t for t in model.solve_probe))
+    log.info("arena: %s tets, %s vertices; %s", f"{model.tet_count:,}", f"{model.vertex_count:,}", how)
+    return model
 
 
 def scene_cache_dir(scene: Scene, cache_dir=None) -> Path:
