@@ -494,9 +494,10 @@ class Control:
                 raise ValueError(f"Control.set_targets: {label}: expected finite values of shape {(n, 3)}, "
                                  f"got shape {value.shape}")
             given.append((value, field))
-        if len(given) == 2:  # both in one launch (a crowd shot sets both every substep)
-            tk.upload_vector_pairs(backend.to_real(np.stack([given[0][0], given[1][0]])), self.vertex_target_position,
-                                   self.vertex_target_velocity, self.model.serial_vertices)
+        if len(given) == 2:  # both in one launch (a crowd shot sets both every substep), one copy of each
+            both = np.stack([given[0][0], given[1][0]], dtype=np.float64 if backend.real == ti.f64 else np.float32)
+            tk.upload_vector_pairs(both, self.vertex_target_position, self.vertex_target_velocity,
+                                   self.model.serial_vertices)
         elif given:
             value, field = given[0]
             tk.upload_vectors(backend.to_real(value), field, self.model.serial_vertices)
