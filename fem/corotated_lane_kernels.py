@@ -17,7 +17,7 @@ there). Rounded differently from those passes, within round-off of them.
 
 import taichi as ti
 
-from .lane_funcs import deformation_gradient, load_block, stress_corner_forces
+from .lane_funcs import deformation_gradient, load_block, store_block, stress_corner_forces
 from .svd_kernels import signed_svd_lanes
 
 
@@ -75,6 +75,4 @@ def corotated_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(n
          h, c) = load_block(x, tets, shape, volume, parameters, base, width)
         out = corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20,
                                       b21, b22, v, mu, lam, h, c, sweep_count, tiny)
-        for l in ti.static(range(width)):
-            for r in ti.static(range(12)):
-                force[(base + l) * 12 + r] = out[r][l]
+        store_block(force, base, out, width)

@@ -47,16 +47,27 @@ def stress_corner_forces(p00, p01, p02, p10, p11, p12, p20, p21, p22, b00, b01, 
 
 
 @ti.func
+def store_block(force: ti.template(), base, out, width: ti.template()):
+    """The 12 corner-force lane values ``out`` of the block from slot ``base`` into the blocked ``force``
+    (:mod:`fem.lanes`): each row one whole vector."""
+    for r in ti.static(range(12)):
+        for l in ti.static(range(width)):
+            force[base * 12 + r * width + l] = out[r][l]
+
+
+@ti.func
 def load_block(x: ti.template(), tets: ti.template(), shape: ti.template(), volume: ti.template(),
                parameters: ti.template(), base, width: ti.template()):
-    """The lane values of the ``width`` slots from ``base`` (layouts in :mod:`fem.lanes`): the edge matrix Ds
-    (9, row-major) [m], B (9, row-major) [1/m], V0' [m^3] and the 4 parameters, 23 in all."""
+    """The lane values of the ``width`` slots from ``base``, a block's first slot (layouts in :mod:`fem.lanes`:
+    B and the parameters blocked, each row one whole vector): the edge matrix Ds (9, row-major) [m], B (9,
+    row-major) [1/m], V0' [m^3] and the 4 parameters, 23 in all."""
     idx = [[tets[(base + l) * 4 + k] for l in ti.static(range(width))] for k in ti.static(range(4))]
     # d[i][k] = Ds_ik = x_{k+1, i} - x_{0, i}
     d = [[ti.Vector([x[idx[k + 1][l] * 3 + i] - x[idx[0][l] * 3 + i] for l in ti.static(range(width))])
           for k in ti.static(range(3))] for i in ti.static(range(3))]
-    B = [ti.Vector([shape[(base + l) * 9 + r] for l in ti.static(range(width))]) for r in ti.static(range(9))]
-    p = [ti.Vector([parameters[(base + l) * 4 + r] for l in ti.static(range(width))]) for r in ti.static(range(4))]
+    B = [ti.Vector([shape[base * 9 + r * width + l] for l in ti.static(range(width))]) for r in ti.static(range(9))]
+    p = [ti.Vector([parameters[base * 4 + r * width + l] for l in ti.static(range(width))])
+         for r in ti.static(range(4))]
     v = ti.Vector([volume[base + l] for l in ti.static(range(width))])
     return (d[0][0], d[0][1], d[0][2], d[1][0], d[1][1], d[1][2], d[2][0], d[2][1], d[2][2], B[0], B[1], B[2],
             B[3], B[4], B[5], B[6], B[7], B[8], v, p[0], p[1], p[2], p[3])

@@ -13,17 +13,21 @@ Each kernel runs over whole blocks of its own tets, so the arrays are in *slot* 
 ones, padded likewise; ``padded`` slots in all. Lanes do not interact, so a tet's bits do not depend on its
 slot or on what shares the arena.
 
-Data, all flat ``ti.ndarray``s in the AoS layout of the arena's fields:
+Data, all flat ``ti.ndarray``s. The per-slot arrays with several rows are *blocked* (docs/decisions.md, "lane
+blocks"): the W slots of a block sit together, row by row, so slot s's row r is at
+``(s // W) * rows * W + r * W + s % W`` (:func:`blocked_index`) and a lane kernel loads or stores each row of
+a block as one whole vector (measured: the stable neo-Hookean pass 8.1 -> 6.7 ms at 1M tets, the same bits).
 
 - on the Model (:class:`ModelLanes`): ``slot_tet`` (padded,) int32 the tet of each slot, -1 for padding;
-  ``tets`` (padded * 4,) int32 vertex indices; ``parameters`` (padded * 4,): (mu' [Pa], lam' [Pa], alpha, 0)
-  for stable neo-Hookean slots, (mu [Pa], lam [Pa], h, c) for corotated ones, with the hardening strain h
-  and c = (k - 1) / (3 h^2) of the spline (kind 0 as h = 1, c = 0), and (0, 0, 1, 0) for padding, so padding
-  computes finite zeros; ``x`` (vertex_count * 3,) [m] positions packed
-  per pass; ``force`` (padded * 12,) [N] corner forces, slot-major, corner-major, xyz;
-- on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1 row-major [1/m] and
-  ``volume`` (padded,) V0' [m^3], zero for padding, copied from the Control's fields whenever the rest
-  stretch is set.
+  ``tets`` (padded * 4,) int32 vertex indices, slot-major (each lane's four are read as scalars);
+  ``parameters`` (padded * 4,), blocked: (mu' [Pa], lam' [Pa], alpha, 0) for stable neo-Hookean slots,
+  (mu [Pa], lam [Pa], h, c) for corotated ones, with the hardening strain h and c = (k - 1) / (3 h^2) of the
+  spline (kind 0 as h = 1, c = 0), and (0, 0, 1, 0) for padding, so padding computes finite zeros; ``x``
+  (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 12,) [N] corner forces, blocked, rows
+  corner-major, xyz (corner c's component d in row 3 c + d);
+- on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1, blocked, rows row-major
+  [1/m], and ``volume`` (padded,) V0' [m^3], zero for padding, copied from the Control's fields whenever the
+  rest stretch is set.
 """
 
 import numpy as np
@@ -49,18 +53,36 @@ def host_lane_paths(kind: np.ndarray, needs_svd: np.ndarray, diagonal_damping: n
     return snh, corotated
 
 
+def blocked_index(slot, row, rows: int, width: int):
+    """Where row ``row`` of slot ``slot`` sits in a blocked lane array of ``rows`` rows per slot and ``width``
+    slots per block (module docstring); numpy arrays or ints."""
+    return (slot // width) * rows * width + row * width + slot % width
+
+
+def to_blocked(values: np.ndarray, width: int) -> np.ndarray:
+    """(padded, rows) per-slot values, padded a multiple of ``width``, as the flat blocked array (padded * rows,)."""
+    padded, rows = values.shape
+    return values.reshape(padded // width, width, rows).transpose(0, 2, 1).ravel()
+
+
+def from_blocked(flat: np.ndarray, rows: int, width: int) -> np.ndarray:
+    """The inverse of :func:`to_blocked`: (padded, rows)."""
+    return flat.reshape(-1, rows, width).transpose(0, 2, 1).reshape(-1, rows)
+
+
 @ti.kernel
 def copy_constants(slot_tet: ti.types.ndarray(ndim=1), control: ti.template(), shape: ti.types.ndarray(ndim=1),
-                   volume: ti.types.ndarray(ndim=1), serial: ti.template()):
-    """The Control's B and V0' (fields, tet order) into the flat lane arrays ``shape``, ``volume`` (slot
-    order); padding slots are left as they are (zero)."""
+                   volume: ti.types.ndarray(ndim=1), width: ti.template(), serial: ti.template()):
+    """The Control's B and V0' (fields, tet order) into the lane arrays ``shape`` (blocked) and ``volume``
+    (slot order); padding slots are left as they are (zero)."""
     ti.loop_config(serialize=serial)
     for s in range(slot_tet.shape[0]):
         t = slot_tet[s]
         if t >= 0:
             B = control.tet_shape[t]
+            base = (s // width) * 9 * width + s % width
             for i, j in ti.static(ti.ndrange(3, 3)):
-                shape[s * 9 + 3 * i + j] = B[i, j]
+                shape[base + (3 * i + j) * width] = B[i, j]
             volume[s] = control.tet_volume[t]
 
 
@@ -106,14 +128,19 @@ class ModelLanes:
         self.tets = ti.ndarray(ti.i32, self.padded * 4)
         self.tets.from_numpy(tets.ravel())
         self.parameters = ti.ndarray(backend.real, self.padded * 4)
-        self.parameters.from_numpy(backend.to_real(parameters.ravel()))
+        self.parameters.from_numpy(backend.to_real(to_blocked(parameters, self.width)))
         self.x = ti.ndarray(backend.real, vertex_count * 3)
         self.force = ti.ndarray(backend.real, self.padded * 12)
         self.force.fill(0.0)
 
+    def corner_offset(self, slot: np.ndarray, corner: np.ndarray) -> np.ndarray:
+        """Where component x of corner ``corner`` of slot ``slot`` sits in ``force`` (int64 arrays); y and z
+        follow at + width and + 2 width."""
+        return blocked_index(slot, 3 * corner, 12, self.width)
+
     def host_forces(self) -> tuple[np.ndarray, np.ndarray]:
         """(tets, forces): the lane tets (n,) and their corner forces [N] of the last pass, (n, 4, 3) float64."""
-        forces = self.force.to_numpy().astype(np.float64).reshape(self.padded, 4, 3)
+        forces = from_blocked(self.force.to_numpy().astype(np.float64), 12, self.width).reshape(self.padded, 4, 3)
         valid = self.host_slot_tet >= 0
         return self.host_slot_tet[valid], forces[valid]
 
@@ -129,7 +156,7 @@ class ControlLanes:
 
     def update(self, model, control) -> None:
         """Copy the Control's B and V0' (just derived from its rest stretch)."""
-        copy_constants(model.lanes.slot_tet, control, self.shape, self.volume, model.serial_tets)
+        copy_constants(model.lanes.slot_tet, control, self.shape, self.volume, model.lanes.width, model.serial_tets)
 
 
 def corner_forces(model, control, x) -> None:

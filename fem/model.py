@@ -227,12 +227,15 @@ class Model:
         #: The lane arrays (:class:`fem.lanes.ModelLanes`), or None where no tet takes the lanes.
         self.lanes = (lanes.ModelLanes(self.host_tets, self.host_material_parameters, self.host_material_kind,
                                        snh_lanes, corotated_lanes, v0) if self.host_tet_lanes.any() else None)
-        # The lane part of each vertex's list, as slot * 4 + corner: where the gather finds it in the lane buffer.
+        # The lane part of each vertex's list, as where the gather finds the corner's x in the lane buffer (y and
+        # z follow every lane_width entries).
         self.host_incidence_lane_entries = np.zeros(1, np.int32)
+        #: Slots per lane block (1 where there are no lanes): the stride of a corner's components in lane_force.
+        self.lane_width = self.lanes.width if self.lanes is not None else 1
         if self.lanes is not None:
             slot = self.lanes.host_tet_slot[self.host_incidence_entries // 4]
-            self.host_incidence_lane_entries = np.where(slot >= 0, 4 * slot + self.host_incidence_entries % 4,
-                                                        -1).astype(np.int32)
+            offset = self.lanes.corner_offset(slot, self.host_incidence_entries % 4)
+            self.host_incidence_lane_entries = np.where(slot >= 0, offset, -1).astype(np.int32)
         chunk_start, chunk_end, body_chunk = _chunk_table(self.host_body_vertex_start,
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)

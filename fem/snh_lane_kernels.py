@@ -13,7 +13,7 @@ per precision rather than once per Model.
 
 import taichi as ti
 
-from .lane_funcs import deformation_gradient, load_block, stress_corner_forces
+from .lane_funcs import deformation_gradient, load_block, store_block, stress_corner_forces
 
 
 @ti.func
@@ -59,6 +59,4 @@ def snh_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(ndim=1)
          alpha, _) = load_block(x, tets, shape, volume, parameters, base, width)
         out = snh_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20, b21,
                                 b22, v, mu, lam, alpha)
-        for l in ti.static(range(width)):
-            for r in ti.static(range(12)):
-                force[(base + l) * 12 + r] = out[r][l]
+        store_block(force, base, out, width)
