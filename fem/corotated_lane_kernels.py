@@ -32,14 +32,15 @@ def _principal_stress(sigma, two_mu, lam_trace, h, c, k, b):
 
 @ti.func
 def corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20,
-                            b21, b22, volume, mu, lam, h, c, sweep_count: ti.template(), tiny: ti.template()):
+                            b21, b22, volume, mu, lam, h, c, sweep_count: ti.template(), tiny: ti.template(),
+                            converged: ti.template()):
     """The 12 corner-force components (corner 0 xyz, ..., corner 3 xyz) [N] of tets with edge matrix Ds [m],
     B [1/m], V0' ``volume`` [m^3], Lame parameters mu, lam [Pa], hardening strain h and spline coefficient
     c = (k - 1) / (3 h^2) (corotated: h = 1, c = 0); each argument a lane value."""
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = deformation_gradient(
         d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20, b21, b22)
     (u00, u01, u02, u10, u11, u12, u20, u21, u22, v00, v01, v02, v10, v11, v12, v20, v21, v22, s0, s1,
-     s2) = signed_svd_lanes(f00, f01, f02, f10, f11, f12, f20, f21, f22, sweep_count, tiny)
+     s2) = signed_svd_lanes(f00, f01, f02, f10, f11, f12, f20, f21, f22, sweep_count, tiny, converged)
     # The spline's other constants from h and c: k = 1 + 3 c h^2, b = 2/3 h (k - 1) = 2 c h^3.
     ch2 = c * h * h
     k = 1.0 + 3.0 * ch2
@@ -65,7 +66,7 @@ def corotated_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(n
                            shape: ti.types.ndarray(ndim=1), volume: ti.types.ndarray(ndim=1),
                            parameters: ti.types.ndarray(ndim=1), force: ti.types.ndarray(ndim=1),
                            first_block: ti.i32, block_count: ti.i32, width: ti.template(),
-                           sweep_count: ti.template(), tiny: ti.template()):
+                           sweep_count: ti.template(), tiny: ti.template(), converged: ti.template()):
     """Corner forces of the slots of blocks ``first_block`` .. + ``block_count`` into ``force`` (layouts in
     :mod:`fem.lanes`), ``width`` slots per loop item; compile it with ``real_matrix_scalarize`` off
     (:func:`fem.lanes.corner_forces`). Always parallel, in every arena, like the lane SVD."""
@@ -74,5 +75,5 @@ def corotated_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(n
         (d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20, b21, b22, v, mu, lam,
          h, c) = load_block(x, tets, shape, volume, parameters, base, width)
         out = corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20,
-                                      b21, b22, v, mu, lam, h, c, sweep_count, tiny)
+                                      b21, b22, v, mu, lam, h, c, sweep_count, tiny, converged)
         store_block(force, base, out, width)

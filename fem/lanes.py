@@ -171,4 +171,4 @@ def corner_forces(model, control, x) -> None:
             sk.snh_forces_lanes(*arrays, *lanes.snh_blocks, lanes.width)
         if lanes.corotated_blocks[1]:
             ck.corotated_forces_lanes(*arrays, *lanes.corotated_blocks, lanes.width, sv.sweeps(precision),
-                                      sv.tiny(precision))
+                                      sv.tiny(precision), sv.converged(precision))

@@ -5,7 +5,9 @@ with minimal branching and elementary floating point operations" (UW-Madison CS 
 
 1. symmetric eigenproblem of S = A^T A by cyclic Jacobi sweeps with the approximate Givens half angle
    (sec. 2.2: ch = 2 (s_pp - s_qq), sh = s_pq, the fixed pi/4 rotation where gamma sh^2 >= ch^2,
-   gamma = 3 + 2 sqrt 2), accumulating V;
+   gamma = 3 + 2 sqrt 2), accumulating V. Each lane stops once its off-diagonal is at S's round-off
+   (:func:`converged`) and keeps its values while its block-mates sweep on, up to :func:`sweeps`: a block
+   sweeps as long as its slowest lane, and every lane's bits are its own;
 2. B = A V with its columns sorted by decreasing norm, swapping with one column negated so V stays a
    rotation (sec. 3);
 3. Givens QR of B (sec. 4, the |a1| + rho half angle, ch and sh exchanged where a1 < 0): B = U R with U a
@@ -53,13 +55,27 @@ def lane_width(precision: str) -> int:
 
 
 def sweeps(precision: str) -> int:
-    """Jacobi sweeps: 6 in f32, 8 in f64 (``ti.svd`` runs 5 and 8).
+    """The most Jacobi sweeps: 6 in f32, 8 in f64 (``ti.svd`` runs 5 and 8). A lane stops earlier once its S is
+    diagonal to round-off (:func:`converged`).
 
     Measured on near-singular and rank-2 matrices (bench/svd.py families, 2^18 matrices): with 5 sweeps in f32
     the worst sigma error was 9.8e-6 |F| and the reconstruction 7.2e-4 |F|, with 6 sweeps 5.6e-7 and 2.7e-5,
     at f32 round-off like every other family; in f64, 6 sweeps left 8e-12 and 8 sweeps 1.3e-15.
     """
     return 6 if precision == "f32" else 8
+
+
+def converged(precision: str) -> float:
+    """The off-diagonal norm of S over its diagonal norm at which a lane stops sweeping: S's unit round-off
+    (1e-7 in f32, 2e-16 in f64).
+
+    Measured on the bench/svd.py families (2^18 matrices): the worst sigma error and reconstruction are those of
+    the full sweeps to within one unit of round-off (f32 rank 2: reconstruction 3.0e-5 against 1.9e-5 |F|;
+    f64 unchanged), where 4e-7 in f32 let rank-2 matrices reach 1.1e-4 and 1e-15 in f64 6.7e-13. Most lanes
+    stop after 3 or 4 sweeps (numpy twin of the sweeps on the benchmark's deformation gradients: 50 % after 3,
+    47 % after 4, 3 % after 5).
+    """
+    return 1e-7 if precision == "f32" else 2e-16
 
 
 def tiny(precision: str) -> float:
@@ -106,6 +122,24 @@ def _jacobi(app, aqq, apq, apr, aqr, vp0, vp1, vp2, vq0, vq1, vq2, tiny):
 
 
 @ti.func
+def _converged(s00, s11, s22, s01, s02, s12, one, zero, converged: ti.template()):
+    """1 in the lanes whose S is diagonal to ``converged`` (the off-diagonal's 1-norm over the diagonal's), else 0.
+    1-norms, not squares, so S's entries may span the whole exponent range."""
+    off = _abs(s01) + _abs(s02) + _abs(s12)
+    diagonal = _abs(s00) + _abs(s11) + _abs(s22)
+    return ti.select(off <= converged * diagonal, one, zero)
+
+
+@ti.func
+def _count(flags):
+    """The sum of a lane value's entries."""
+    total = 0.0
+    for l in ti.static(range(flags.n)):
+        total += flags[l]
+    return total
+
+
+@ti.func
 def _qr_rotation(a1, a2, tiny):
     """(c, s) of the Givens rotation that maps (a1, a2) to (rho, 0), rho = |(a1, a2)| >= 0."""
     rho = ti.pow(a1 * a1 + a2 * a2, 0.5)
@@ -130,10 +164,11 @@ def _swap_negate(swap, x, y):
 
 @ti.func
 def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: ti.template(),
-                     tiny: ti.template()):
+                     tiny: ti.template(), converged: ti.template()):
     """Signed SVD of the matrices A = [[a00, a01, a02], ...], each entry a lane value (scalar or W-vector).
 
-    Returns 21 lane values: U row-major (9), V row-major (9), sigma (3).
+    Returns 21 lane values: U row-major (9), V row-major (9), sigma (3). ``sweep_count``: the most sweeps;
+    ``converged``: the relative off-diagonal norm of S at which a lane stops (:func:`converged`).
     """
     # S = A^T A
     s00 = a00 * a00 + a10 * a10 + a20 * a20
@@ -147,13 +182,26 @@ def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: t
     v00, v01, v02 = one, zero, zero
     v10, v11, v12 = zero, one, zero
     v20, v21, v22 = zero, zero, one
-    for _ in range(sweep_count):
+    frozen = _converged(s00, s11, s22, s01, s02, s12, one, zero, converged)
+    sweep = 0
+    while sweep < sweep_count and _count(frozen) < ti.static(s00.n):
+        saved = (s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22)
         s00, s11, s01, s02, s12, v00, v10, v20, v01, v11, v21 = _jacobi(
             s00, s11, s01, s02, s12, v00, v10, v20, v01, v11, v21, tiny)
         s00, s22, s02, s01, s12, v00, v10, v20, v02, v12, v22 = _jacobi(
             s00, s22, s02, s01, s12, v00, v10, v20, v02, v12, v22, tiny)
         s11, s22, s12, s01, s02, v01, v11, v21, v02, v12, v22 = _jacobi(
             s11, s22, s12, s01, s02, v01, v11, v21, v02, v12, v22, tiny)
+        # A lane whose S was already diagonal to round-off keeps what it had: its bits are its own, whatever
+        # its block-mates need.
+        keep = frozen > 0.5
+        s00, s11, s22 = ti.select(keep, saved[0], s00), ti.select(keep, saved[1], s11), ti.select(keep, saved[2], s22)
+        s01, s02, s12 = ti.select(keep, saved[3], s01), ti.select(keep, saved[4], s02), ti.select(keep, saved[5], s12)
+        v00, v01, v02 = ti.select(keep, saved[6], v00), ti.select(keep, saved[7], v01), ti.select(keep, saved[8], v02)
+        v10, v11, v12 = ti.select(keep, saved[9], v10), ti.select(keep, saved[10], v11), ti.select(keep, saved[11], v12)
+        v20, v21, v22 = ti.select(keep, saved[12], v20), ti.select(keep, saved[13], v21), ti.select(keep, saved[14], v22)
+        frozen = ti.max(frozen, _converged(s00, s11, s22, s01, s02, s12, one, zero, converged))
+        sweep += 1
     # The rotations are products of unit pairs; one renormalisation keeps det V = 1 to f32 round-off.
     w0 = _rsqrt(v00 * v00 + v10 * v10 + v20 * v20)
     w1 = _rsqrt(v01 * v01 + v11 * v11 + v21 * v21)
@@ -225,7 +273,7 @@ def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: t
 
 @ti.kernel
 def svd_lanes(svd: ti.types.ndarray(ndim=2), width: ti.template(), sweep_count: ti.template(),
-              tiny: ti.template()):
+              tiny: ti.template(), converged: ti.template()):
     """U, V, sigma of the matrices in rows 0-8 of ``svd`` (21, lane_count), ``width`` matrices per loop item;
     compile it with ``real_matrix_scalarize`` off (:func:`signed_svd_scratch`).
 
@@ -235,7 +283,7 @@ def svd_lanes(svd: ti.types.ndarray(ndim=2), width: ti.template(), sweep_count: 
     for block in range(svd.shape[1] // width):
         base = block * width
         a = [ti.Vector([svd[r, base + l] for l in ti.static(range(width))]) for r in ti.static(range(9))]
-        out = signed_svd_lanes(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], sweep_count, tiny)
+        out = signed_svd_lanes(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], sweep_count, tiny, converged)
         for r in ti.static(range(SCRATCH_ROWS)):
             for l in ti.static(range(width)):
                 svd[r, base + l] = out[r][l]
@@ -274,4 +322,4 @@ def signed_svd_scratch(svd) -> None:
     """In place on a :func:`scratch`: the matrices in rows 0-8 become U (rows 0-8), V (9-17), sigma (18-20)."""
     precision = backend.config().precision
     with vector_lanes():
-        svd_lanes(svd, lane_width(precision), sweeps(precision), tiny(precision))
+        svd_lanes(svd, lane_width(precision), sweeps(precision), tiny(precision), converged(precision))

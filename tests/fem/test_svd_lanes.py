@@ -188,6 +188,48 @@ def test_lane_svd_is_lane_independent_and_repeatable(taichi_f64):
         assert np.array_equal(a, b[3:]) and np.array_equal(a, c)
 
 
+def test_lane_svd_bits_do_not_depend_on_block_mates(taichi_f64):
+    """A lane stops sweeping once its own S is diagonal to round-off and keeps its values while its block-mates
+    sweep on: a matrix that converges at once (a rotation) and one that needs every sweep (uniform entries) get
+    the same bits in a block of their own kind and in a block of the other kind."""
+    from fem import svd_kernels as sv
+
+    width = sv.lane_width("f64")
+    families = _families(np.random.default_rng(11), k=4 * width)
+    easy, hard = families["rotation"], families["uniform"]
+    alone_easy, alone_hard = _lane_svd(easy), _lane_svd(hard)
+    # Block b holds easy[b] in lane 0 and width - 1 hard matrices, then the same the other way round.
+    mixed = np.concatenate([np.concatenate([easy[b:b + 1], hard[b * (width - 1):(b + 1) * (width - 1)]])
+                            for b in range(4)] + [np.concatenate([hard[b:b + 1], easy[b * (width - 1):
+                                                                                     (b + 1) * (width - 1)]])
+                                                  for b in range(4)])
+    out = _lane_svd(mixed)
+    for part_alone, part_mixed in zip((alone_easy, alone_hard), (slice(0, 4 * width), slice(4 * width, None))):
+        lane0 = np.arange(4) * width
+        for a, m in zip(part_alone, out):
+            assert np.array_equal(a[:4], m[part_mixed][lane0])
+    # The early stop loses nothing: the full sweeps (no lane stops) agree to f64 round-off.
+    full = _lane_svd_sweeping_fully(mixed)
+    scale = np.linalg.norm(mixed, axis=(1, 2))[:, None]
+    assert np.abs(np.abs(full[1]) - np.abs(out[1])).max() <= 1e-14 * scale.max()
+
+
+def _lane_svd_sweeping_fully(A):
+    """:func:`_lane_svd` with every lane taking every sweep (``converged`` 0)."""
+    from fem import backend, svd_kernels as sv
+
+    svd = sv.scratch(len(A))
+    host = svd.to_numpy()
+    host[:9, :len(A)] = A.reshape(len(A), 9).T
+    svd.from_numpy(host)
+    precision = backend.config().precision
+    with sv.vector_lanes():
+        sv.svd_lanes(svd, sv.lane_width(precision), sv.sweeps(precision), sv.tiny(precision), 0.0)
+    out = svd.to_numpy().astype(np.float64)[:, :len(A)]
+    return (out[sv.ROW_U:sv.ROW_U + 9].T.reshape(-1, 3, 3), out[sv.ROW_SIGMA:sv.ROW_SIGMA + 3].T,
+            out[sv.ROW_V:sv.ROW_V + 9].T.reshape(-1, 3, 3))
+
+
 def test_lane_svd_restores_matrix_scalarisation(taichi_f64):
     """Only the lane kernel compiles with real_matrix_scalarize off; every other kernel keeps the default."""
     import taichi as ti
