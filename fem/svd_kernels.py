@@ -184,7 +184,8 @@ def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: t
     v20, v21, v22 = zero, zero, one
     frozen = _converged(s00, s11, s22, s01, s02, s12, one, zero, converged)
     sweep = 0
-    while sweep < sweep_count and _count(frozen) < ti.static(s00.n):
+    frozen_count = _count(frozen)
+    while sweep < sweep_count and frozen_count < ti.static(s00.n):
         saved = (s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22)
         s00, s11, s01, s02, s12, v00, v10, v20, v01, v11, v21 = _jacobi(
             s00, s11, s01, s02, s12, v00, v10, v20, v01, v11, v21, tiny)
@@ -194,13 +195,18 @@ def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: t
             s11, s22, s12, s01, s02, v01, v11, v21, v02, v12, v22, tiny)
         # A lane whose S was already diagonal to round-off keeps what it had: its bits are its own, whatever
         # its block-mates need.
-        keep = frozen > 0.5
-        s00, s11, s22 = ti.select(keep, saved[0], s00), ti.select(keep, saved[1], s11), ti.select(keep, saved[2], s22)
-        s01, s02, s12 = ti.select(keep, saved[3], s01), ti.select(keep, saved[4], s02), ti.select(keep, saved[5], s12)
-        v00, v01, v02 = ti.select(keep, saved[6], v00), ti.select(keep, saved[7], v01), ti.select(keep, saved[8], v02)
-        v10, v11, v12 = ti.select(keep, saved[9], v10), ti.select(keep, saved[10], v11), ti.select(keep, saved[11], v12)
-        v20, v21, v22 = ti.select(keep, saved[12], v20), ti.select(keep, saved[13], v21), ti.select(keep, saved[14], v22)
+        if frozen_count > 0.5:  # (a select that keeps no lane is the identity; skip it while none has stopped)
+            keep = frozen > 0.5
+            s00, s11 = ti.select(keep, saved[0], s00), ti.select(keep, saved[1], s11)
+            s22, s01 = ti.select(keep, saved[2], s22), ti.select(keep, saved[3], s01)
+            s02, s12 = ti.select(keep, saved[4], s02), ti.select(keep, saved[5], s12)
+            v00, v01 = ti.select(keep, saved[6], v00), ti.select(keep, saved[7], v01)
+            v02, v10 = ti.select(keep, saved[8], v02), ti.select(keep, saved[9], v10)
+            v11, v12 = ti.select(keep, saved[10], v11), ti.select(keep, saved[11], v12)
+            v20, v21 = ti.select(keep, saved[12], v20), ti.select(keep, saved[13], v21)
+            v22 = ti.select(keep, saved[14], v22)
         frozen = ti.max(frozen, _converged(s00, s11, s22, s01, s02, s12, one, zero, converged))
+        frozen_count = _count(frozen)
         sweep += 1
     # The rotations are products of unit pairs; one renormalisation keeps det V = 1 to f32 round-off.
     w0 = _rsqrt(v00 * v00 + v10 * v10 + v20 * v20)

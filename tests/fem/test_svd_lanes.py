@@ -191,10 +191,16 @@ def test_lane_svd_is_lane_independent_and_repeatable(taichi_f64):
 def test_lane_svd_bits_do_not_depend_on_block_mates(taichi_f64):
     """A lane stops sweeping once its own S is diagonal to round-off and keeps its values while its block-mates
     sweep on: a matrix that converges at once (a rotation) and one that needs every sweep (uniform entries) get
-    the same bits in a block of their own kind and in a block of the other kind."""
-    from fem import svd_kernels as sv
+    the same bits in a block of their own kind and in a block of the other kind (f32 in
+    :func:`test_lane_svd_and_forces_f32`)."""
+    _check_block_mates()
 
-    width = sv.lane_width("f64")
+
+def _check_block_mates():
+    from fem import backend, svd_kernels as sv
+
+    precision = backend.config().precision
+    width = sv.lane_width(precision)
     families = _families(np.random.default_rng(11), k=4 * width)
     easy, hard = families["rotation"], families["uniform"]
     alone_easy, alone_hard = _lane_svd(easy), _lane_svd(hard)
@@ -208,10 +214,12 @@ def test_lane_svd_bits_do_not_depend_on_block_mates(taichi_f64):
         lane0 = np.arange(4) * width
         for a, m in zip(part_alone, out):
             assert np.array_equal(a[:4], m[part_mixed][lane0])
-    # The early stop loses nothing: the full sweeps (no lane stops) agree to f64 round-off.
+    # The early stop loses nothing: the full sweeps (no lane stops) agree to round-off.
     full = _lane_svd_sweeping_fully(mixed)
     scale = np.linalg.norm(mixed, axis=(1, 2))[:, None]
-    assert np.abs(np.abs(full[1]) - np.abs(out[1])).max() <= 1e-14 * scale.max()
+    unit = np.finfo(np.float32 if precision == "f32" else np.float64).eps
+    difference = np.abs(np.abs(full[1]) - np.abs(out[1])).max() / scale.max()
+    assert difference <= 8.0 * unit, f"early stop moved sigma by {difference:.2e} |F|"
 
 
 def _lane_svd_sweeping_fully(A):
@@ -263,6 +271,7 @@ sys.path.insert(0, {tests!r})
 import test_svd_lanes as t
 A = np.load({matrices!r})
 U, sigma, V = t._lane_svd(A)
+t._check_block_mates()
 scalar, lanes, scalar_energy, lanes_energy = t._corner_forces_both_ways(*t._force_case())
 np.savez({out!r}, U=U, sigma=sigma, V=V, scalar=scalar, lanes=lanes, scalar_energy=scalar_energy,
          lanes_energy=lanes_energy)
