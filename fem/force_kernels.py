@@ -62,21 +62,41 @@ def _shape_matrix(model: ti.template(), control: ti.template(), t):
 
 
 @ti.kernel
-def tet_constants(model: ti.template(), control: ti.template()):
+def tet_constants(model: ti.template(), control: ti.template(), stretch_inverse: ti.types.ndarray(ndim=3),
+                  tet_slot: ti.types.ndarray(ndim=1), lane_shape: ti.types.ndarray(ndim=1),
+                  lane_volume: ti.types.ndarray(ndim=1), upload: ti.template(), lanes: ti.template()):
     """The Control's per-tet constants from its rest stretch Fp^-1: ``tet_shape`` B = Dm^-1 Fp^-1 (3, 3),
     ``tet_volume`` V0' = V0 det Fp [m^3] and ``tet_damping_coefficients`` (2 k_R mu V0', k_R lam V0') [N s/m^2 m^3],
-    zero where a tet has no damping."""
+    zero where a tet has no damping. In the same loop, one launch:
+
+    - ``upload``: Fp^-1 is first read from ``stretch_inverse`` (tet_count, 3, 3) and stored in the Control's
+      ``tet_rest_stretch_inverse``; else it is read from there (``stretch_inverse`` is then any stand-in);
+    - ``lanes``: B and V0' of each lane tet are also written to the lane arrays ``lane_shape`` (blocked) and
+      ``lane_volume`` at its slot ``tet_slot[t]`` (-1 for tets without one; :mod:`fem.lanes`)."""
     ti.loop_config(serialize=model.serial_tets)
     for t in range(model.tet_count):
         fp_inverse = control.tet_rest_stretch_inverse[t]
+        if ti.static(upload):
+            fp_inverse = ti.Matrix([[stretch_inverse[t, r, c] for c in ti.static(range(3))]
+                                    for r in ti.static(range(3))])
+            control.tet_rest_stretch_inverse[t] = fp_inverse
         volume = model.tet_rest_volume[t] / fp_inverse.determinant()
-        control.tet_shape[t] = model.tet_rest_inverse[t] @ fp_inverse
+        B = model.tet_rest_inverse[t] @ fp_inverse
+        control.tet_shape[t] = B
         control.tet_volume[t] = volume
         k_r = model.tet_damping[t]
         coefficients = ti.Vector([0.0, 0.0])
         if k_r > 0.0:
             coefficients = ti.Vector([2.0 * k_r * model.tet_lame[t][0], k_r * model.tet_lame[t][1]]) * volume
         control.tet_damping_coefficients[t] = coefficients
+        if ti.static(lanes):
+            s = tet_slot[t]
+            if s >= 0:
+                width = ti.static(model.lane_width)
+                base = (s // width) * 9 * width + s % width
+                for i, j in ti.static(ti.ndrange(3, 3)):
+                    lane_shape[base + (3 * i + j) * width] = B[i, j]
+                lane_volume[s] = volume
 
 
 @ti.func

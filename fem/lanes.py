@@ -18,7 +18,8 @@ blocks"): the W slots of a block sit together, row by row, so slot s's row r is 
 ``(s // W) * rows * W + r * W + s % W`` (:func:`blocked_index`) and a lane kernel loads or stores each row of
 a block as one whole vector (measured: the stable neo-Hookean pass 8.1 -> 6.7 ms at 1M tets, the same bits).
 
-- on the Model (:class:`ModelLanes`): ``slot_tet`` (padded,) int32 the tet of each slot, -1 for padding;
+- on the Model (:class:`ModelLanes`): ``tet_slot`` (tet_count,) int32 the slot of each tet, -1 for tets
+  without one;
   ``tets`` (padded * 4,) int32 vertex indices, slot-major (each lane's four are read as scalars);
   ``parameters`` (padded * 4,), blocked: (mu' [Pa], lam' [Pa], alpha, 0) for stable neo-Hookean slots,
   (mu [Pa], lam [Pa], h, c) for corotated ones, with the hardening strain h and c = (k - 1) / (3 h^2) of the
@@ -26,8 +27,8 @@ a block as one whole vector (measured: the stable neo-Hookean pass 8.1 -> 6.7 ms
   (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 12,) [N] corner forces, blocked, rows
   corner-major, xyz (corner c's component d in row 3 c + d);
 - on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1, blocked, rows row-major
-  [1/m], and ``volume`` (padded,) V0' [m^3], zero for padding, copied from the Control's fields whenever the
-  rest stretch is set.
+  [1/m], and ``volume`` (padded,) V0' [m^3], zero for padding, written with the Control's fields whenever the
+  rest stretch is set (:func:`fem.force_kernels.tet_constants`).
 """
 
 import numpy as np
@@ -70,22 +71,6 @@ def from_blocked(flat: np.ndarray, rows: int, width: int) -> np.ndarray:
     return flat.reshape(-1, rows, width).transpose(0, 2, 1).reshape(-1, rows)
 
 
-@ti.kernel
-def copy_constants(slot_tet: ti.types.ndarray(ndim=1), control: ti.template(), shape: ti.types.ndarray(ndim=1),
-                   volume: ti.types.ndarray(ndim=1), width: ti.template(), serial: ti.template()):
-    """The Control's B and V0' (fields, tet order) into the lane arrays ``shape`` (blocked) and ``volume``
-    (slot order); padding slots are left as they are (zero)."""
-    ti.loop_config(serialize=serial)
-    for s in range(slot_tet.shape[0]):
-        t = slot_tet[s]
-        if t >= 0:
-            B = control.tet_shape[t]
-            base = (s // width) * 9 * width + s % width
-            for i, j in ti.static(ti.ndrange(3, 3)):
-                shape[base + (3 * i + j) * width] = B[i, j]
-            volume[s] = control.tet_volume[t]
-
-
 class ModelLanes:
     """A Model's static lane arrays and per-pass buffers (module docstring), for a Model with lane tets.
 
@@ -123,8 +108,10 @@ class ModelLanes:
         h, k = host_parameters[corotated_tets, 2], host_parameters[corotated_tets, 3]
         parameters[rows, 2] = np.where(hardening, h, 1.0)
         parameters[rows, 3] = np.where(hardening, (k - 1.0) / (3.0 * np.where(hardening, h, 1.0) ** 2), 0.0)
-        self.slot_tet = ti.ndarray(ti.i32, self.padded)
-        self.slot_tet.from_numpy(slot_tet.astype(np.int32))
+        #: Per tet its slot, -1 for tets without one (tet_count,) int32, on the device (for
+        #: :func:`fem.force_kernels.tet_constants`).
+        self.tet_slot = ti.ndarray(ti.i32, len(host_tets))
+        self.tet_slot.from_numpy(self.host_tet_slot.astype(np.int32))
         self.tets = ti.ndarray(ti.i32, self.padded * 4)
         self.tets.from_numpy(tets.ravel())
         self.parameters = ti.ndarray(backend.real, self.padded * 4)
@@ -153,10 +140,6 @@ class ControlLanes:
         self.volume = ti.ndarray(backend.real, lanes.padded)
         self.shape.fill(0.0)
         self.volume.fill(0.0)
-
-    def update(self, model, control) -> None:
-        """Copy the Control's B and V0' (just derived from its rest stretch)."""
-        copy_constants(model.lanes.slot_tet, control, self.shape, self.volume, model.lanes.width, model.serial_tets)
 
 
 def corner_forces(model, control, x) -> None:

@@ -412,6 +412,9 @@ class Control:
         self.vertex_target_damping = ti.field(float, model.vertex_count)
         #: B and V0' for the SIMD lanes (:class:`fem.lanes.ControlLanes`), or None.
         self.lanes = lanes.ControlLanes(model.lanes) if model.lanes is not None else None
+        # Stand-ins for the arguments of fk.tet_constants that a call does not use.
+        self._no_lanes = (ti.ndarray(ti.i32, 1), ti.ndarray(backend.real, 1)) if model.lanes is None else None
+        self._no_stretch = backend.to_real(np.zeros((1, 3, 3)))
         self.reset()
 
     def reset(self) -> None:
@@ -427,9 +430,7 @@ class Control:
         self.vertex_pinned.fill(0)
         self.vertex_pin_velocity.fill(0.0)
         self.body_acceleration.fill(0.0)
-        eye = np.broadcast_to(np.eye(3), (model.tet_count, 3, 3)).copy()
-        self.tet_rest_stretch_inverse.from_numpy(backend.to_real(eye))
-        self._derive_tet_constants()
+        self._derive_tet_constants(backend.to_real(np.broadcast_to(np.eye(3), (model.tet_count, 3, 3))))
 
     def pin(self, vertex_indices, *, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make arena vertices kinematic, moving at ``velocity`` [m/s] (one (3,) or (k, 3))."""
@@ -475,13 +476,21 @@ class Control:
                              f"({self.model.tet_count}, 3, 3), got {values.shape}")
         if validate and (determinants(values) <= 0).any():
             raise ValueError("Control.set_rest_stretch_inverse: every Fp^-1 must have positive determinant")
-        tk.upload_matrices(backend.to_real(values), self.tet_rest_stretch_inverse, self.model.serial_tets)
-        self._derive_tet_constants()
+        self._derive_tet_constants(backend.to_real(values))
 
-    def _derive_tet_constants(self) -> None:
-        fk.tet_constants(self.model, self)
-        if self.lanes is not None:
-            self.lanes.update(self.model, self)
+    def _derive_tet_constants(self, stretch_inverse: np.ndarray | None = None) -> None:
+        """The per-tet constants (and the lanes' copies) from the rest stretch: ``stretch_inverse``
+        (tet_count, 3, 3) in the kernel precision, uploaded in the same launch, or the one already held."""
+        upload = stretch_inverse is not None
+        if not upload:
+            stretch_inverse = self._no_stretch
+        lanes = self.lanes
+        if lanes is None:
+            fk.tet_constants(self.model, self, stretch_inverse, self._no_lanes[0], self._no_lanes[1],
+                             self._no_lanes[1], upload, False)
+        else:
+            fk.tet_constants(self.model, self, stretch_inverse, self.model.lanes.tet_slot, lanes.shape,
+                             lanes.volume, upload, True)
 
     def set_targets(self, *, positions=None, velocities=None, stiffness=None, damping=None) -> None:
         """Target springs: positions [m] and velocities [m/s] (vertex_count, 3); stiffness [1/s^2] and

@@ -36,7 +36,6 @@ from . import backend
 from . import contact_kernels as ck
 from . import force_kernels as fk
 from . import solver_kernels as sk
-from . import transfer_kernels as tk
 from .model import Control, Model, State
 
 
@@ -202,13 +201,14 @@ class Solver:
         if self.volume is not None:
             it_vol_vel = self.volume.project(control, cons, self._x_new, self._w, dt, correct_volume=False)
             self.volume.last_iterations = (it_vol_pos, it_vol_vel)
-        tk.copy_vector_pairs(self._x_new, self._w, state_out.x, state_out.v, m.serial_vertices)
-        if targets and control.has_targets:
-            sk.target_springs(m, control, state_out.x, state_out.v, dt)
+        # The copy out, the target springs and the finiteness check, one launch.
+        bad = sk.finish_step(m, control, self._x_new, self._w, state_out.x, state_out.v, dt,
+                             bool(targets and control.has_targets), self._vertex_term, self._chunk_flag)
         self.contact_count = int(contacts)
         self.step_count += 1
         self.last_cg_iterations = (it_pos, it_vel)
-        self.check_finite(state_out)
+        if bad:
+            self._raise_non_finite()
 
     def apply_targets(self, state: State, control: Control, dt: float) -> None:
         """The target-spring pass of a substep of ``dt`` [s] on ``state`` in place (backward Euler per vertex,
@@ -291,8 +291,11 @@ class Solver:
 
     def check_finite(self, state: State) -> None:
         """Raise :class:`SimulationError` if any body has a non-finite position or velocity."""
-        if sk.count_non_finite(self.model, state.x, state.v, self._vertex_term, self._chunk_flag) == 0:
-            return
+        if sk.count_non_finite(self.model, state.x, state.v, self._vertex_term, self._chunk_flag) != 0:
+            self._raise_non_finite()
+
+    def _raise_non_finite(self) -> None:
+        """The :class:`SimulationError` naming the bodies that ``self._chunk_flag`` flags."""
         chunk_body = np.searchsorted(self.model.host_body_vertex_start, self.model.host_chunk_start, side="right") - 1
         bad = np.unique(chunk_body[self._chunk_flag.to_numpy() != 0])
         names = ", ".join(repr(self.model.bodies[i].name) for i in bad)

@@ -297,13 +297,9 @@ def _finite(value):
     return ti.abs(value[0]) < 1e30 and ti.abs(value[1]) < 1e30 and ti.abs(value[2]) < 1e30
 
 
-@ti.kernel
-def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), vertex_term: ti.template(),
-                     chunk_flag: ti.template()) -> ti.i32:
-    """chunk_flag[c] = 1 where chunk c holds a NaN or infinite position or velocity; returns how many."""
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        vertex_term[i] = 0.0 if _finite(x[i]) and _finite(v[i]) else 1.0
+@ti.func
+def _flag_chunks(model: ti.template(), vertex_term: ti.template(), chunk_flag: ti.template()):
+    """chunk_flag[c] = 1 where chunk c has a vertex_term above zero; returns how many."""
     total = 0
     ti.loop_config(serialize=model.serial_sums)
     for c in range(model.chunk_count):
@@ -313,6 +309,49 @@ def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), v
         chunk_flag[c] = bad
         total += bad
     return total
+
+
+@ti.kernel
+def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), vertex_term: ti.template(),
+                     chunk_flag: ti.template()) -> ti.i32:
+    """chunk_flag[c] = 1 where chunk c holds a NaN or infinite position or velocity; returns how many."""
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        vertex_term[i] = 0.0 if _finite(x[i]) and _finite(v[i]) else 1.0
+    return _flag_chunks(model, vertex_term, chunk_flag)
+
+
+@ti.kernel
+def finish_step(model: ti.template(), control: ti.template(), x_new: ti.template(), w: ti.template(),
+                x: ti.template(), v: ti.template(), dt: float, springs: ti.template(), vertex_term: ti.template(),
+                chunk_flag: ti.template()) -> ti.i32:
+    """The end of a step in one launch: (x, v) = (``x_new``, ``w``), then, with ``springs``, each vertex's
+    target spring (:func:`target_springs`), then :func:`count_non_finite` of the result (its return value
+    and ``chunk_flag``)."""
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        xi = x_new[i]
+        vi = w[i]
+        if ti.static(springs):
+            xi, vi = _target_spring(model, control, i, xi, vi, dt)
+        x[i] = xi
+        v[i] = vi
+        vertex_term[i] = 0.0 if _finite(xi) and _finite(vi) else 1.0
+    return _flag_chunks(model, vertex_term, chunk_flag)
+
+
+@ti.func
+def _target_spring(model: ti.template(), control: ti.template(), i, x, v, dt):
+    """(x, v) of vertex i after its target spring (:func:`target_springs`)."""
+    k = control.vertex_target_stiffness[i]
+    c = control.vertex_target_damping[i]
+    x_out, v_out = x, v
+    if control.vertex_pinned[i] == 0 and (k > 0.0 or c > 0.0):
+        force = k * (x - control.vertex_target_position[i]) + c * (v - control.vertex_target_velocity[i])
+        delta = -dt * force / (1.0 + dt * c + dt * dt * k)
+        x_out = x + dt * delta
+        v_out = v + delta
+    return x_out, v_out
 
 
 @ti.kernel
@@ -326,10 +365,4 @@ def target_springs(model: ti.template(), control: ti.template(), x: ti.template(
     """
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
-        k = control.vertex_target_stiffness[i]
-        c = control.vertex_target_damping[i]
-        if control.vertex_pinned[i] == 0 and (k > 0.0 or c > 0.0):
-            force = k * (x[i] - control.vertex_target_position[i]) + c * (v[i] - control.vertex_target_velocity[i])
-            delta = -dt * force / (1.0 + dt * c + dt * dt * k)
-            x[i] += dt * delta
-            v[i] += delta
+        x[i], v[i] = _target_spring(model, control, i, x[i], v[i], dt)

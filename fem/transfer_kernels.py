@@ -18,14 +18,6 @@ def upload_vectors(values: ti.types.ndarray(ndim=2), out: ti.template(), serial:
 
 
 @ti.kernel
-def upload_matrices(values: ti.types.ndarray(ndim=3), out: ti.template(), serial: ti.template()):
-    """out[i] = values[i] for a 3x3-matrix field, values shape (n, 3, 3)."""
-    ti.loop_config(serialize=serial)
-    for i in range(out.shape[0]):
-        out[i] = ti.Matrix([[values[i, r, c] for c in ti.static(range(3))] for r in ti.static(range(3))])
-
-
-@ti.kernel
 def download_vectors(field: ti.template(), out: ti.types.ndarray(ndim=2), serial: ti.template()):
     """out[i] = field[i] for a 3-vector field, out shape (n, 3)."""
     ti.loop_config(serialize=serial)
