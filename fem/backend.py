@@ -176,6 +176,19 @@ def reset() -> None:
         _pinned = {}
 
 
+def kernel_object(cls):
+    """Mark ``cls`` as a holder of fields that kernels take as ``ti.template()`` arguments: what
+    ``ti.data_oriented`` does for such a class (Taichi keys the compiled kernel on a weak reference to the
+    object, so a Model's kernels do not keep it alive, and treats it as a Python object inside kernels),
+    without replacing its ``__getattribute__`` by a Python function. That replacement exists for kernels
+    defined as methods, which no class of ours has; it made every attribute read of a Model, State or
+    Control a Python call (161,018 of them in 276 substeps of a lone character, profiled)."""
+    if any(getattr(value, "_is_wrapped_kernel", False) for value in vars(cls).values()):
+        raise TypeError(f"{cls.__name__} defines kernels as methods: decorate it with ti.data_oriented")
+    cls._data_oriented = True
+    return cls
+
+
 def to_real(array) -> np.ndarray:
     """``array`` as a contiguous numpy array of the kernel precision (for ``field.from_numpy``)."""
     return np.ascontiguousarray(array, dtype=np.float64 if real == ti.f64 else np.float32)

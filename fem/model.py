@@ -125,7 +125,7 @@ def _chunk_table(body_vertex_start: np.ndarray, body_vertex_count: np.ndarray):
     return np.array(starts, np.int32), np.array(ends, np.int32), np.array(first, np.int32)
 
 
-@ti.data_oriented
+@backend.kernel_object
 class Model:
     """Static per-vertex and per-tet data of all bodies (read-only after construction).
 
@@ -332,7 +332,7 @@ class Model:
         return Control(self)
 
 
-@ti.data_oriented
+@backend.kernel_object
 class State:
     """Positions ``x`` [m] and velocities ``v`` [m/s] of every arena vertex, shape (vertex_count, 3).
 
@@ -378,7 +378,7 @@ class State:
         tk.copy_vector_pairs(other.x, other.v, self.x, self.v, self.serial)
 
 
-@ti.data_oriented
+@backend.kernel_object
 class Control:
     """Per-step inputs.
 

@@ -43,7 +43,7 @@ class SimulationError(RuntimeError):
     """The state became non-finite; the message names the bodies and the step."""
 
 
-@ti.data_oriented
+@backend.kernel_object
 class VertexConstraints:
     """Per-vertex velocity constraints of the current substep (solver scratch; :mod:`fem.contact_kernels`).
 
@@ -62,7 +62,7 @@ class VertexConstraints:
         self.contact = ti.field(ti.i32, vertex_count)
 
 
-@ti.data_oriented
+@backend.kernel_object
 class DampingScratch:
     """The damping solves' scratch (solver-owned; :mod:`fem.solver_kernels`), one object so a CG iteration
     is one launch with few arguments.

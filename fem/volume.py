@@ -40,7 +40,7 @@ from .model import Control, Model, State
 CHECK_EVERY = 4
 
 
-@ti.data_oriented
+@backend.kernel_object
 class VolumeProjection:
     """Irving 2007 nodal volume projection for some or all bodies of a :class:`fem.model.Model`.
 
