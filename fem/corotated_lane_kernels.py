@@ -7,7 +7,7 @@ with the hardening spline D(s) = s (1 + c s^2) below h and k s - b from h on, c 
 b = 2/3 h (k - 1) (:func:`fem.material_kernels.principal_stress`, kind 1). Kind 0 (corotated) is the same
 formula at h = k = 1, where c = b = 0 and D(s) = s exactly. The lanes take (h, c) and form k = 1 + 3 c h^2 and
 b = 2 c h^3 (no division). P = U diag(P_hat) V^T, corner forces
-G = -V0' P B^T.
+G = -V0' P B^T (V0' folded into mu and lam, which P is linear in).
 
 The same work as :func:`fem.force_kernels.deformation_gradients`, the lane SVD and
 :func:`fem.force_kernels.elastic_tet_forces_from_svd` together, without their (21, tet_count) scratch: every
@@ -32,11 +32,11 @@ def _principal_stress(sigma, two_mu, lam_trace, h, c, k, b):
 
 @ti.func
 def corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20,
-                            b21, b22, volume, mu, lam, h, c, sweep_count: ti.template(), tiny: ti.template(),
+                            b21, b22, mu, lam, h, c, sweep_count: ti.template(), tiny: ti.template(),
                             converged: ti.template()):
     """The 12 corner-force components (corner 0 xyz, ..., corner 3 xyz) [N] of tets with edge matrix Ds [m],
-    B [1/m], V0' ``volume`` [m^3], Lame parameters mu, lam [Pa], hardening strain h and spline coefficient
-    c = (k - 1) / (3 h^2) (corotated: h = 1, c = 0); each argument a lane value."""
+    B [1/m], Lame parameters times the rest volume V0' mu, V0' lam [Pa m^3], hardening strain h and spline
+    coefficient c = (k - 1) / (3 h^2) (corotated: h = 1, c = 0); each argument a lane value."""
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = deformation_gradient(
         d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20, b21, b22)
     (u00, u01, u02, u10, u11, u12, u20, u21, u22, v00, v01, v02, v10, v11, v12, v20, v21, v22, s0, s1,
@@ -58,13 +58,12 @@ def corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b0
         w00 * v00 + w01 * v01 + w02 * v02, w00 * v10 + w01 * v11 + w02 * v12, w00 * v20 + w01 * v21 + w02 * v22,
         w10 * v00 + w11 * v01 + w12 * v02, w10 * v10 + w11 * v11 + w12 * v12, w10 * v20 + w11 * v21 + w12 * v22,
         w20 * v00 + w21 * v01 + w22 * v02, w20 * v10 + w21 * v11 + w22 * v12, w20 * v20 + w21 * v21 + w22 * v22,
-        b00, b01, b02, b10, b11, b12, b20, b21, b22, volume)
+        b00, b01, b02, b10, b11, b12, b20, b21, b22)
 
 
 @ti.kernel
 def corotated_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(ndim=1),
-                           shape: ti.types.ndarray(ndim=1), volume: ti.types.ndarray(ndim=1),
-                           parameters: ti.types.ndarray(ndim=1), force: ti.types.ndarray(ndim=1),
+                           shape: ti.types.ndarray(ndim=1), parameters: ti.types.ndarray(ndim=1), force: ti.types.ndarray(ndim=1),
                            first_block: ti.i32, block_count: ti.i32, width: ti.template(),
                            sweep_count: ti.template(), tiny: ti.template(), converged: ti.template()):
     """Corner forces of the slots of blocks ``first_block`` .. + ``block_count`` into ``force`` (layouts in
@@ -72,8 +71,8 @@ def corotated_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(n
     (:func:`fem.lanes.corner_forces`). Always parallel, in every arena, like the lane SVD."""
     for block in range(block_count):
         base = (first_block + block) * width
-        (d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20, b21, b22, v, mu, lam,
-         h, c) = load_block(x, tets, shape, volume, parameters, base, width)
+        (d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20, b21, b22, mu, lam, h,
+         c) = load_block(x, tets, shape, parameters, base, width)
         out = corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02, b10, b11, b12, b20,
-                                      b21, b22, v, mu, lam, h, c, sweep_count, tiny, converged)
+                                      b21, b22, mu, lam, h, c, sweep_count, tiny, converged)
         store_block(force, base, out, width)

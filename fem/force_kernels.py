@@ -63,16 +63,18 @@ def _shape_matrix(model: ti.template(), control: ti.template(), t):
 
 @ti.kernel
 def tet_constants(model: ti.template(), control: ti.template(), stretch_inverse: ti.types.ndarray(ndim=3),
-                  tet_slot: ti.types.ndarray(ndim=1), lane_shape: ti.types.ndarray(ndim=1),
-                  lane_volume: ti.types.ndarray(ndim=1), upload: ti.template(), lanes: ti.template()):
+                  tet_slot: ti.types.ndarray(ndim=1), model_parameters: ti.types.ndarray(ndim=1),
+                  lane_shape: ti.types.ndarray(ndim=1), lane_parameters: ti.types.ndarray(ndim=1),
+                  upload: ti.template(), lanes: ti.template()):
     """The Control's per-tet constants from its rest stretch Fp^-1: ``tet_shape`` B = Dm^-1 Fp^-1 (3, 3),
     ``tet_volume`` V0' = V0 det Fp [m^3] and ``tet_damping_coefficients`` (2 k_R mu V0', k_R lam V0') [N s/m^2 m^3],
     zero where a tet has no damping. In the same loop, one launch:
 
     - ``upload``: Fp^-1 is first read from ``stretch_inverse`` (tet_count, 3, 3) and stored in the Control's
       ``tet_rest_stretch_inverse``; else it is read from there (``stretch_inverse`` is then any stand-in);
-    - ``lanes``: B and V0' of each lane tet are also written to the lane arrays ``lane_shape`` (blocked) and
-      ``lane_volume`` at its slot ``tet_slot[t]`` (-1 for tets without one; :mod:`fem.lanes`)."""
+    - ``lanes``: B of each lane tet is also written to the lane array ``lane_shape``, and the first two of
+      the Model's lane parameters ``model_parameters`` times V0' to ``lane_parameters`` (both blocked), at its
+      slot ``tet_slot[t]`` (-1 for tets without one; :mod:`fem.lanes`)."""
     ti.loop_config(serialize=model.serial_tets)
     for t in range(model.tet_count):
         fp_inverse = control.tet_rest_stretch_inverse[t]
@@ -96,7 +98,9 @@ def tet_constants(model: ti.template(), control: ti.template(), stretch_inverse:
                 base = (s // width) * 9 * width + s % width
                 for i, j in ti.static(ti.ndrange(3, 3)):
                     lane_shape[base + (3 * i + j) * width] = B[i, j]
-                lane_volume[s] = volume
+                row = (s // width) * 4 * width + s % width
+                for r in ti.static(range(2)):
+                    lane_parameters[row + r * width] = model_parameters[row + r * width] * volume
 
 
 @ti.func

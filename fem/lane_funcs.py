@@ -20,19 +20,19 @@ def deformation_gradient(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, 
 
 @ti.func
 def stress_corner_forces(p00, p01, p02, p10, p11, p12, p20, p21, p22, b00, b01, b02, b10, b11, b12, b20, b21,
-                         b22, volume):
-    """The 12 corner-force components (corner 0 xyz, ..., corner 3 xyz) [N] of first Piola stress P [Pa]
-    (row-major): G = -V0' P B^T, corner j + 1 gets column j of G, corner 0 minus their sum."""
-    s = 0.0 - volume
-    q00 = s * p00
-    q01 = s * p01
-    q02 = s * p02
-    q10 = s * p10
-    q11 = s * p11
-    q12 = s * p12
-    q20 = s * p20
-    q21 = s * p21
-    q22 = s * p22
+                         b22):
+    """The 12 corner-force components (corner 0 xyz, ..., corner 3 xyz) [N] of V0' P (row-major) [N/m^2 m^3],
+    the first Piola stress times the rest volume (the lanes' parameters carry V0'): G = -V0' P B^T, corner
+    j + 1 gets column j of G, corner 0 minus their sum."""
+    q00 = 0.0 - p00
+    q01 = 0.0 - p01
+    q02 = 0.0 - p02
+    q10 = 0.0 - p10
+    q11 = 0.0 - p11
+    q12 = 0.0 - p12
+    q20 = 0.0 - p20
+    q21 = 0.0 - p21
+    q22 = 0.0 - p22
     g00 = q00 * b00 + q01 * b01 + q02 * b02
     g10 = q10 * b00 + q11 * b01 + q12 * b02
     g20 = q20 * b00 + q21 * b01 + q22 * b02
@@ -56,11 +56,11 @@ def store_block(force: ti.template(), base, out, width: ti.template()):
 
 
 @ti.func
-def load_block(x: ti.template(), tets: ti.template(), shape: ti.template(), volume: ti.template(),
-               parameters: ti.template(), base, width: ti.template()):
+def load_block(x: ti.template(), tets: ti.template(), shape: ti.template(), parameters: ti.template(), base,
+               width: ti.template()):
     """The lane values of the ``width`` slots from ``base``, a block's first slot (layouts in :mod:`fem.lanes`:
     B and the parameters blocked, each row one whole vector): the edge matrix Ds (9, row-major) [m], B (9,
-    row-major) [1/m], V0' [m^3] and the 4 parameters, 23 in all."""
+    row-major) [1/m] and the 4 parameters (the first two times V0'), 22 in all."""
     idx = [[tets[(base + l) * 4 + k] for l in ti.static(range(width))] for k in ti.static(range(4))]
     # d[i][k] = Ds_ik = x_{k+1, i} - x_{0, i}
     d = [[ti.Vector([x[idx[k + 1][l] * 3 + i] - x[idx[0][l] * 3 + i] for l in ti.static(range(width))])
@@ -68,6 +68,5 @@ def load_block(x: ti.template(), tets: ti.template(), shape: ti.template(), volu
     B = [ti.Vector([shape[base * 9 + r * width + l] for l in ti.static(range(width))]) for r in ti.static(range(9))]
     p = [ti.Vector([parameters[base * 4 + r * width + l] for l in ti.static(range(width))])
          for r in ti.static(range(4))]
-    v = ti.Vector([volume[base + l] for l in ti.static(range(width))])
     return (d[0][0], d[0][1], d[0][2], d[1][0], d[1][1], d[1][2], d[2][0], d[2][1], d[2][2], B[0], B[1], B[2],
-            B[3], B[4], B[5], B[6], B[7], B[8], v, p[0], p[1], p[2], p[3])
+            B[3], B[4], B[5], B[6], B[7], B[8], p[0], p[1], p[2], p[3])

@@ -27,8 +27,10 @@ a block as one whole vector (measured: the stable neo-Hookean pass 8.1 -> 6.7 ms
   (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 12,) [N] corner forces, blocked, rows
   corner-major, xyz (corner c's component d in row 3 c + d);
 - on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1, blocked, rows row-major
-  [1/m], and ``volume`` (padded,) V0' [m^3], zero for padding, written with the Control's fields whenever the
-  rest stretch is set (:func:`fem.force_kernels.tet_constants`).
+  [1/m], and ``parameters`` (padded * 4,), blocked: the Model's with the first two times V0' (V0' mu' [Pa m^3],
+  ...; the kernels' stresses are linear in them, so V0' need not be read and multiplied apart: measured 6.69
+  -> 6.43 ms for the stable neo-Hookean pass at 1M tets), written with the Control's fields whenever the rest
+  stretch is set (:func:`fem.force_kernels.tet_constants`).
 """
 
 import numpy as np
@@ -133,13 +135,14 @@ class ModelLanes:
 
 
 class ControlLanes:
-    """A Control's copies of B and V0' for the lanes (module docstring)."""
+    """A Control's B and volume-scaled parameters for the lanes (module docstring); padding slots keep the
+    Model's (0, 0, 1, 0)."""
 
     def __init__(self, lanes: ModelLanes):
         self.shape = ti.ndarray(backend.real, lanes.padded * 9)
-        self.volume = ti.ndarray(backend.real, lanes.padded)
         self.shape.fill(0.0)
-        self.volume.fill(0.0)
+        self.parameters = ti.ndarray(backend.real, lanes.padded * 4)
+        self.parameters.copy_from(lanes.parameters)
 
 
 def corner_forces(model, control, x) -> None:
@@ -147,7 +150,7 @@ def corner_forces(model, control, x) -> None:
     ``model.lanes.force``: each lane kernel that has slots, one launch each."""
     lanes = model.lanes
     tk.pack_vectors(x, lanes.x, model.serial_vertices)
-    arrays = (lanes.x, lanes.tets, control.lanes.shape, control.lanes.volume, lanes.parameters, lanes.force)
+    arrays = (lanes.x, lanes.tets, control.lanes.shape, control.lanes.parameters, lanes.force)
     precision = backend.config().precision
     with sv.vector_lanes():
         if lanes.snh_blocks[1]:

@@ -394,7 +394,8 @@ class Control:
     Derived from the rest stretch whenever it is set (:func:`fem.force_kernels.tet_constants`), per tet:
     tet_shape B = Dm^-1 Fp^-1 (tet_count, 3, 3) [1/m], tet_volume V0 det Fp [m^3] and
     tet_damping_coefficients (2 k_R mu, k_R lam) V0 det Fp (tet_count, 2) [Pa s m^3]; and where the Model has
-    SIMD-lane tets, flat copies of B and V0' in ``lanes`` (:class:`fem.lanes.ControlLanes`).
+    SIMD-lane tets, flat copies of B and of the lane parameters times V0' in ``lanes``
+    (:class:`fem.lanes.ControlLanes`).
     """
 
     def __init__(self, model: Model):
@@ -487,10 +488,10 @@ class Control:
         lanes = self.lanes
         if lanes is None:
             fk.tet_constants(self.model, self, stretch_inverse, self._no_lanes[0], self._no_lanes[1],
-                             self._no_lanes[1], upload, False)
+                             self._no_lanes[1], self._no_lanes[1], upload, False)
         else:
-            fk.tet_constants(self.model, self, stretch_inverse, self.model.lanes.tet_slot, lanes.shape,
-                             lanes.volume, upload, True)
+            fk.tet_constants(self.model, self, stretch_inverse, self.model.lanes.tet_slot,
+                             self.model.lanes.parameters, lanes.shape, lanes.parameters, upload, True)
 
     def set_targets(self, *, positions=None, velocities=None, stiffness=None, damping=None) -> None:
         """Target springs: positions [m] and velocities [m/s] (vertex_count, 3); stiffness [1/s^2] and
