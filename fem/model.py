@@ -411,7 +411,7 @@ class Control:
         self.vertex_target_velocity = ti.Vector.field(3, float, model.vertex_count)
         self.vertex_target_stiffness = ti.field(float, model.vertex_count)
         self.vertex_target_damping = ti.field(float, model.vertex_count)
-        #: B and V0' for the SIMD lanes (:class:`fem.lanes.ControlLanes`), or None.
+        #: B and the V0'-scaled parameters for the SIMD lanes (:class:`fem.lanes.ControlLanes`), or None.
         self.lanes = lanes.ControlLanes(model.lanes) if model.lanes is not None else None
         # Stand-ins for the arguments of fk.tet_constants that a call does not use.
         self._no_lanes = (ti.ndarray(ti.i32, 1), ti.ndarray(backend.real, 1)) if model.lanes is None else None

@@ -165,7 +165,8 @@ def _swap_negate(swap, x, y):
 @ti.func
 def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: ti.template(),
                      tiny: ti.template(), converged: ti.template()):
-    """Signed SVD of the matrices A = [[a00, a01, a02], ...], each entry a lane value (scalar or W-vector).
+    """Signed SVD of the matrices A = [[a00, a01, a02], ...], each entry a W-vector lane value (the per-lane stop
+    counts the lanes, so a scalar is not one).
 
     Returns 21 lane values: U row-major (9), V row-major (9), sigma (3). ``sweep_count``: the most sweeps;
     ``converged``: the relative off-diagonal norm of S at which a lane stops (:func:`converged`).
