@@ -8,8 +8,9 @@ peak needs ``real_matrix_scalarize=False``, a process-wide Taichi setting):
 - ``copy``: numpy ``copyto`` of 256 MiB float32 arrays split over the threads (memcpy, streaming stores);
   bytes counted read + write;
 - ``taichi copy``: a Taichi kernel copying one 256 MiB ``ti.field`` to another (what our kernels reach);
-- ``fma``: a Taichi kernel of 8 independent 16-wide f32 ``ti.Vector`` multiply-add chains per loop item,
-  2 flops per lane per multiply-add (perf-baselines.md: 41-49 % of the AVX-512 peak, what Taichi code gets).
+- ``fma``: a Taichi kernel of 16 coupled 16-wide f32 ``ti.Vector`` multiply-add chains per loop item (a
+  nonlinear recurrence fast math cannot fold), 2 flops per lane per multiply-add (perf-baselines.md: 41-49 %
+  of the AVX-512 peak, what Taichi code gets).
 
 Medians of ``--repeat`` timed runs after a warm-up.
 
@@ -81,39 +82,70 @@ def taichi_copy(threads: int, repeat: int) -> float:
     return 2 * COPY_BYTES / _median_seconds(run, repeat) / 1e9
 
 
+def vector_isa() -> str:
+    """The widest x86 vector extension this CPU reports ("avx512f", "avx2", "avx", "sse" or "unknown")."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            flags = next((line.split(":", 1)[1].split() for line in info if line.startswith("flags")), [])
+    except OSError:
+        return "unknown"
+    return next((isa for isa in ("avx512f", "avx2", "avx", "sse") if isa in flags), "unknown")
+
+
 def taichi_fma(threads: int, repeat: int) -> float:
-    """Vector multiply-add rate [GFLOP/s] of 16-wide f32 ti.Vector chains (real_matrix_scalarize=False)."""
+    """Vector multiply-add rate [GFLOP/s] of 16-wide f32 ti.Vector chains (real_matrix_scalarize=False).
+
+    Each loop item runs 8 pairs of coupled chains, x <- x y + b then y <- y x + b: a nonlinear recurrence, so
+    no reassociation can shorten it. (Linear chains x <- a x + b, which this probe used until session 13, are
+    folded by fast math: two steps become one multiply-add by a^2, and an AVX2 machine of 2 cores at 2.45 GHz,
+    157 GFLOP/s at its hardware peak, read 666-702.) The pair (0.5, 0.5) is a fixed point for b = 0.25 and
+    the values stay near it."""
     import taichi as ti
 
     ti.init(arch=ti.cpu, cpu_max_num_threads=threads, real_matrix_scalarize=False, offline_cache=False,
             log_level=ti.WARN)
-    items, steps, chains, lanes = 4096, 4096, 8, 16
+    items, rounds, pairs, lanes = 4096, 1024, 8, 16
     out = ti.field(ti.f32, items)
 
     @ti.kernel
     def fma():
         for i in range(items):
-            a = ti.Vector([0.999] * lanes, ti.f32)
-            b = ti.Vector([1e-4] * lanes, ti.f32)
-            x0 = ti.Vector([i * 1e-6] * lanes, ti.f32)
-            x1, x2, x3, x4, x5, x6, x7 = x0 + 1, x0 + 2, x0 + 3, x0 + 4, x0 + 5, x0 + 6, x0 + 7
-            for _ in range(steps):
-                x0 = x0 * a + b
-                x1 = x1 * a + b
-                x2 = x2 * a + b
-                x3 = x3 * a + b
-                x4 = x4 * a + b
-                x5 = x5 * a + b
-                x6 = x6 * a + b
-                x7 = x7 * a + b
-            s = x0 + x1 + x2 + x3 + x4 + x5 + x6 + x7
+            b = ti.Vector([0.25] * lanes, ti.f32)
+            x0 = ti.Vector([0.5 + i * 1e-9] * lanes, ti.f32)
+            x1, x2, x3, x4, x5, x6, x7 = (x0 + 1e-3, x0 + 2e-3, x0 + 3e-3, x0 + 4e-3, x0 + 5e-3, x0 + 6e-3,
+                                          x0 + 7e-3)
+            y0, y1, y2, y3, y4, y5, y6, y7 = (x0 - 1e-3, x0 - 2e-3, x0 - 3e-3, x0 - 4e-3, x0 - 5e-3, x0 - 6e-3,
+                                              x0 - 7e-3, x0 - 8e-3)
+            for _ in range(rounds):
+                x0 = x0 * y0 + b
+                x1 = x1 * y1 + b
+                x2 = x2 * y2 + b
+                x3 = x3 * y3 + b
+                x4 = x4 * y4 + b
+                x5 = x5 * y5 + b
+                x6 = x6 * y6 + b
+                x7 = x7 * y7 + b
+                y0 = y0 * x0 + b
+                y1 = y1 * x1 + b
+                y2 = y2 * x2 + b
+                y3 = y3 * x3 + b
+                y4 = y4 * x4 + b
+                y5 = y5 * x5 + b
+                y6 = y6 * x6 + b
+                y7 = y7 * x7 + b
+            s = x0 + x1 + x2 + x3 + x4 + x5 + x6 + x7 + y0 + y1 + y2 + y3 + y4 + y5 + y6 + y7
             out[i] = s.sum()
 
     def run():
         fma()
         ti.sync()
 
-    return 2 * items * steps * chains * lanes / _median_seconds(run, repeat) / 1e9
+    seconds = _median_seconds(run, repeat)
+    total = out.to_numpy().astype("float64").sum()
+    expected = items * 2 * pairs * lanes * 0.5
+    if abs(total - expected) > 1e-2 * expected:  # the chains left their fixed point: the count would be wrong
+        raise RuntimeError(f"bench/floor.py fma: the chains drifted (sum {total}, expected about {expected})")
+    return 2 * items * rounds * 2 * pairs * lanes / seconds / 1e9
 
 
 MEASURES = {"copy": numpy_copy, "taichi_copy": taichi_copy, "fma": taichi_fma}
@@ -150,7 +182,7 @@ def main() -> None:
     print("|---|---|")
     print(f"| copy bandwidth, numpy copyto 256 MiB | {c['copy']:.1f} GB/s |")
     print(f"| copy bandwidth, Taichi field kernel 256 MiB | {c['taichi_copy']:.1f} GB/s |")
-    print(f"| f32 multiply-add, Taichi 16-wide vectors | {c['fma']:.1f} GFLOP/s |")
+    print(f"| f32 multiply-add, Taichi 16-wide vectors ({vector_isa()}) | {c['fma']:.1f} GFLOP/s |")
 
 
 if __name__ == "__main__":
