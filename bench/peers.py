@@ -498,8 +498,6 @@ def _check_lines(check_dir):
 
 
 def main():
-    from floor import vector_isa
-
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="10k,100k")
     parser.add_argument("--precision", default="f32", choices=("f32", "f64"))
@@ -534,6 +532,8 @@ def main():
 
 
 def _report(args, rows, status, ceilings, check_lines, check, load_before, load_after):
+    from floor import vector_isa
+
     ours = {(r["material"], r["size"]): r["tets"] / r["s"] for r in rows if r["contender"] == "ours"}
     names = {"ours": "ours (Taichi, fem.force_kernels)", "numpy": "numpy, vectorised",
              "newton": "Newton SolverSemiImplicit (Warp CPU)", "genesis": "Genesis explicit FEM [3]"}
