@@ -1,5 +1,5 @@
 """Corotated and spline-hardening corotated corner forces on SIMD lanes, in one fused pass: W tets per loop
-item (16 in f32, 8 in f64).
+item (one SIMD register: 16 in f32, 8 in f64 with AVX-512, half that with AVX2).
 
 Irving, Teran, Fedkiw 2004: F = Ds B, signed SVD F = U diag(sigma) V^T (:func:`fem.svd_kernels.signed_svd_lanes`,
 McAdams et al. 2011), principal stresses P_hat_i = 2 mu sign(eps_i) D(|eps_i|) + lam tr(eps), eps = sigma - 1,

@@ -1,4 +1,4 @@
-"""Stable neo-Hookean corner forces on SIMD lanes: W tets per loop item (16 in f32, 8 in f64).
+"""Stable neo-Hookean corner forces on SIMD lanes: W tets per loop item (one SIMD register of them).
 
 Smith, de Goes, Kim 2018, "Stable Neo-Hookean Flesh Simulation", with the Lame remap of
 :class:`fem.materials.StableNeoHookean`: P = mu' (1 - 1 / (I_C + 1)) F + lam' (J - alpha) cof(F), F = Ds B,

@@ -18,10 +18,10 @@ The result follows :func:`fem.svd.signed_svd`'s convention: U, V proper rotation
 
 Every step is a product, sum, comparison, ``ti.select`` or ``ti.max`` on "lane values": a scalar, or a
 ``ti.Vector`` of W entries standing for W matrices. Compiled with Taichi's ``real_matrix_scalarize`` off, a
-W-vector is one LLVM vector (16 f32 or 8 f64 in a 512-bit register), so one loop item does W SVDs with SIMD
-instructions. Taichi 1.7.4 crashes on unary operations and whole-vector field access of such vectors, hence
-``ti.max(x, -x)`` for abs, ``ti.pow(x, 0.5)`` for sqrt (fast-math turns it into a vector sqrt), and per-lane
-scalar loads and stores (``../shared/research/simd-svd.md``, Pitfalls).
+W-vector is one LLVM vector (one register: 16 f32 or 8 f64 with AVX-512, 8 or 4 with AVX2; :func:`lane_width`),
+so one loop item does W SVDs with SIMD instructions. Taichi 1.7.4 crashes on unary operations and whole-vector
+field access of such vectors, hence ``ti.max(x, -x)`` for abs, ``ti.pow(x, 0.5)`` for sqrt (fast-math turns it
+into a vector sqrt), and per-lane scalar loads and stores (``../shared/research/simd-svd.md``, Pitfalls).
 
 The sweeps are a run-time loop, not unrolled: unrolled (and on a field), the f32 kernel took 7.5-13 s to compile
 under load, as a loop on an ndarray 1.8-2.2 s, at the same speed.
@@ -50,8 +50,9 @@ SCRATCH_ROWS = 21
 
 
 def lane_width(precision: str) -> int:
-    """Matrices per loop item: one 512-bit register of f32 (16) or f64 (8)."""
-    return 16 if precision == "f32" else 8
+    """Matrices per loop item: one SIMD register of them (:func:`fem.backend.cpu_vector_bits`): 16 f32 or 8 f64
+    with AVX-512, 8 or 4 with 256-bit registers. A lane's bits do not depend on the width."""
+    return backend.cpu_vector_bits() // (32 if precision == "f32" else 64)
 
 
 def sweeps(precision: str) -> int:

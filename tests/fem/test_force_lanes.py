@@ -176,3 +176,23 @@ def test_lanes_f32(tmp_path):
     _check(*arena, "f32")
     for i, name in enumerate(ALONE):
         _check_alone_and_in_arena(arena, arrays[7 * (i + 1):7 * (i + 2)], name)
+
+
+def test_the_lane_width_does_not_change_the_bits(taichi_f64, monkeypatch):
+    """The arena stepped with the lane width this CPU gets (fem.backend.cpu_vector_bits) and with half of it:
+    each lane computes its own tet, so the forces and a few full steps (both solves, the preconditioner) are
+    bitwise the same, and an AVX2 machine (8 f32 / 4 f64 lanes) runs the AVX-512 width's arithmetic."""
+    from fem import svd_kernels as sv
+
+    native = sv.lane_width("f64")
+    runs = []
+    for width in (native, native // 2):
+        monkeypatch.setattr(sv, "lane_width", lambda precision, width=width: width)
+        model, solver, state, control, _ = _arena()
+        assert model.lanes.width == width
+        forces = solver.tet_corner_forces(state, control)
+        for _ in range(3):
+            solver.step(state, state, control, 0.2 * model.cfl_dt)
+        runs.append((forces, state.positions(), state.velocities()))
+    for a, b, what in zip(*runs, ("corner forces", "positions", "velocities")):
+        assert np.array_equal(a, b), f"{what} differ between lane widths {native} and {native // 2}"
