@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # fem.backend.cpu_flags, from a checkout without the install too
 COPY_BYTES = 256 * 2**20
 
 
@@ -84,12 +85,9 @@ def taichi_copy(threads: int, repeat: int) -> float:
 
 def vector_isa() -> str:
     """The widest x86 vector extension this CPU reports ("avx512f", "avx2", "avx", "sse" or "unknown")."""
-    try:
-        with open("/proc/cpuinfo") as info:
-            flags = next((line.split(":", 1)[1].split() for line in info if line.startswith("flags")), [])
-    except OSError:
-        return "unknown"
-    return next((isa for isa in ("avx512f", "avx2", "avx", "sse") if isa in flags), "unknown")
+    from fem.backend import cpu_flags
+
+    return next((isa for isa in ("avx512f", "avx2", "avx", "sse") if isa in cpu_flags()), "unknown")
 
 
 def taichi_fma(threads: int, repeat: int) -> float:

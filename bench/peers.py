@@ -561,7 +561,8 @@ def _report(args, rows, status, ceilings, check_lines, check, load_before, load_
     print(f"\nFloor, this run: numpy copy {ceilings['copy']:.1f} GB/s (256 MiB, read + write; one thread "
           f"{ceilings['copy_1thread']:.1f}), f32 FMA "
           f"{ceilings['fma']:.0f} GFLOP/s (bench/floor.py, Taichi 16-wide vectors, this CPU's widest "
-          f"vector extension {vector_isa()}; perf-baselines.md's AVX-512 machine peaked at 364); floor = min(copy / (64 + 112 V/T) B, FMA / flops), flops per tet "
+          f"vector extension {vector_isa()}; perf-baselines.md's AVX-512 machine peaked at 364); "
+          f"floor = min(copy / (64 + 112 V/T) B, FMA / flops), flops per tet "
           f"{FLOPS_PER_TET['svd']} with an SVD, {FLOPS_PER_TET['snh']} for SNH (which needs none).")
     print(f"\nCorrectness, {CHECK_STEPS} substeps on the {CHECK_SIZE} mesh from the same start:")
     print("\n".join(check_lines))

@@ -15,6 +15,7 @@ per SIMD register; the default on the CPU) or "scalar" (``ti.svd`` per tet; alwa
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 from dataclasses import dataclass
@@ -52,22 +53,28 @@ _pinned: dict[int, int] = {}
 OFFLINE_CACHE_BYTES = 1 << 30
 
 
+@functools.lru_cache(maxsize=1)
+def cpu_flags() -> frozenset:
+    """The CPU's feature flags from /proc/cpuinfo (empty where there is none), read once per process."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return frozenset()
+
+
 def cpu_vector_bits() -> int:
     """The width [bits] of the SIMD registers the lane kernels are sized for: 512 where the CPU reports AVX-512
-    (``avx512f`` in /proc/cpuinfo), else 256 (AVX2, or unknown).
+    (``avx512f`` in :func:`cpu_flags`), else 256 (AVX2, or unknown).
 
     Measured on a 2-vCPU AMD EPYC with AVX2 (docs/performance.md, session 13), at 1M tets, fastest of 7 runs in
     three alternated pairs: the stable neo-Hookean lane pass took 13.9 / 14.6 / 21.8 ms with 16 f32 lanes (two
     256-bit registers per lane value) and 11.0 / 10.9 / 18.7 ms with 8, the fused corotated pass 32.1 / 32.0 /
     33.6 and 30.5 / 30.2 / 31.9 ms."""
-    try:
-        with open("/proc/cpuinfo") as info:
-            for line in info:
-                if line.startswith("flags"):
-                    return 512 if "avx512f" in line.split() else 256
-    except OSError:
-        pass
-    return 256
+    return 512 if "avx512f" in cpu_flags() else 256
 
 
 def kernel_cache_dir() -> str:

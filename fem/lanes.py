@@ -1,7 +1,7 @@
 """Which tets take the SIMD-lane force kernels, and the flat arrays those kernels read and write.
 
-Two lane kernels compute elastic corner forces, W tets per loop item (one SIMD register of them, :func:`fem.svd_kernels.lane_width`), on the CPU's
-``svd="lanes"`` backend:
+Two lane kernels compute elastic corner forces, W tets per loop item (one SIMD register of them,
+:func:`fem.svd_kernels.lane_width`), on the CPU's ``svd="lanes"`` backend:
 
 - :mod:`fem.snh_lane_kernels`: stable neo-Hookean (kind 2) tets that need no SVD;
 - :mod:`fem.corotated_lane_kernels`: corotated and spline-hardening corotated (kinds 0, 1) tets without

@@ -180,8 +180,8 @@ def test_lanes_f32(tmp_path):
 
 def test_the_lane_width_does_not_change_the_bits(taichi_f64, monkeypatch):
     """The arena stepped with the lane width this CPU gets (fem.backend.cpu_vector_bits) and with half of it:
-    each lane computes its own tet, so the forces and a few full steps (both solves, the preconditioner) are
-    bitwise the same, and an AVX2 machine (8 f32 / 4 f64 lanes) runs the AVX-512 width's arithmetic."""
+    each lane computes its own tet, so the forces and a few full steps (both damping solves) are bitwise the
+    same, and an AVX2 machine (8 f32 / 4 f64 lanes) runs the AVX-512 width's arithmetic."""
     from fem import svd_kernels as sv
 
     native = sv.lane_width("f64")
