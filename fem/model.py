@@ -18,7 +18,6 @@ import taichi as ti
 from . import backend
 from . import force_kernels as fk
 from . import lanes
-from . import solve_probe
 from . import transfer_kernels as tk
 from .materials import Material
 from .mesh import TetMesh, determinants
@@ -134,12 +133,10 @@ class Model:
     loops: how the kernels run their loops over this arena's tets, vertices and reductions. "auto" (the
     default) runs a class of loops serially on the calling thread where that is faster than handing it to
     the worker threads (:func:`fem.backend.serial_loop`: small arenas on the CPU, every loop with one
-    thread, never on CUDA), and where that would leave some loops parallel in an arena of up to
-    :data:`fem.solve_probe.PROBE_MAX_TETS` tets on the CPU, measures a damping solve both ways on its
-    connectivity and runs every loop serially if that was faster (``solve_probe``: the (serial, parallel)
-    seconds per iteration, else None); "serial" and "parallel" force one way for all. Both give the same bits. The
-    choice is fixed here, because the kernels are compiled for it: ``serial_tets``, ``serial_vertices``
-    and ``serial_sums`` (bool).
+    thread, never on CUDA), and lets a Solver time its damping solves both ways, all serial in one launch or
+    with these loops (:class:`fem.solve_loops.SolveLoops`); "serial" and "parallel" force one way for all.
+    Both give the same bits. The choice is fixed here, because the kernels are compiled for it:
+    ``serial_tets``, ``serial_vertices`` and ``serial_sums`` (bool).
     """
 
     def __init__(self, bodies, *, loops: str = "auto"):
@@ -240,20 +237,13 @@ class Model:
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
         self.host_chunk_start = chunk_start
-        #: (serial, parallel) seconds per iteration of :mod:`fem.solve_probe`'s solve where "auto" measured
-        #: them, else None.
-        self.solve_probe: tuple[float, float] | None = None
+        #: "auto", "serial" or "parallel", as given (:class:`fem.solve_loops.SolveLoops` measures the damping
+        #: solves of an "auto" arena).
+        self.loops = loops
         if loops == "auto":
             self.serial_tets = backend.serial_loop(self.tet_count, TET_LOOP_SECONDS)
             self.serial_vertices = backend.serial_loop(self.vertex_count, VERTEX_LOOP_SECONDS)
             self.serial_sums = backend.serial_loop(self.vertex_count, SUM_LOOP_SECONDS)
-            if not (self.serial_tets and self.serial_vertices and self.serial_sums) \
-                    and backend.config().arch == "cpu" and self.tet_count <= solve_probe.PROBE_MAX_TETS:
-                serial, serial_s, parallel_s = solve_probe.solve_serially(
-                    self.host_tets, self.host_incidence_offsets, self.host_incidence_entries, self.host_mass)
-                self.solve_probe = (serial_s, parallel_s)
-                if serial:
-                    self.serial_tets = self.serial_vertices = self.serial_sums = True
         else:
             self.serial_tets = self.serial_vertices = self.serial_sums = loops == "serial"
 

@@ -28,6 +28,7 @@ smallest rest altitude, hardening tangent included) and a strain-rate limit.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import taichi as ti
@@ -37,6 +38,7 @@ from . import contact_kernels as ck
 from . import force_kernels as fk
 from . import solver_kernels as sk
 from .model import Control, Model, State
+from .solve_loops import SolveLoops
 
 
 class SimulationError(RuntimeError):
@@ -143,6 +145,11 @@ class Solver:
         #: A shot across MPI ranks sets it to an any-reduction over the ranks, so the contact branches, which
         #: re-solve every body, run in every rank's arena exactly when they run in the one-process arena.
         self.agree = bool
+        #: How the damping solves run (:class:`fem.solve_loops.SolveLoops`: timed both ways along the run
+        #: where the Model's loops are "auto" and not all serial).
+        self.solve_loops = SolveLoops(model)
+        self._serial_solves = bool(self.solve_loops.next_serial())
+        self._solve_seconds = 0.0
 
     # -- public API ---------------------------------------------------------------------------------------
 
@@ -161,6 +168,9 @@ class Solver:
         m, h = self.model, 0.5 * dt
         g = tuple(float(c) for c in self.gravity)
         cons = self._constraints
+        loops = self.solve_loops
+        self._serial_solves = loops.next_serial()
+        self._solve_seconds = 0.0
         ck.load_pins(m, control, cons)
         # Position update at x^n; contacts found on the predicted positions enter the damping solve as
         # constraints, then friction (fem-anchors 2.1 step 4).
@@ -207,6 +217,8 @@ class Solver:
         self.contact_count = int(contacts)
         self.step_count += 1
         self.last_cg_iterations = (it_pos, it_vel)
+        if loops.measured:
+            loops.record(self._serial_solves, self._solve_seconds, it_pos + it_vel)
         if bad:
             self._raise_non_finite()
 
@@ -309,13 +321,23 @@ class Solver:
 
     def _solve_damping(self, control: Control, guess, h: float) -> int:
         """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body, at the positions x
-        of the last elastic pass (whose damping frames the products read); returns the iteration count."""
+        of the last elastic pass (whose damping frames the products read); returns the iteration count. Runs
+        as this step's ``_serial_solves`` says (:attr:`solve_loops`), timed into ``_solve_seconds``."""
+        cons, cg = self._constraints, self._cg
+        started = time.perf_counter()
+        if self._serial_solves:
+            # The whole solve is one launch, every loop on the calling thread (where its iterations cost less
+            # than a launch and the hand-offs to the worker threads would).
+            iterations = int(sk.cg_solve(self.solve_loops.serial_model, control, cons, guess, cg, h,
+                                         self.cg_tolerance, self._cg_floor, self.cg_max_iterations))
+        else:
+            iterations = self._solve_per_iteration(control, guess, h)
+        self._solve_seconds += time.perf_counter() - started
+        return iterations
+
+    def _solve_per_iteration(self, control: Control, guess, h: float) -> int:
+        """:meth:`_solve_damping` with the Model's loops, a launch per CG iteration."""
         m, cons, cg = self.model, self._constraints, self._cg
-        if m.serial_tets and m.serial_vertices and m.serial_sums:
-            # A small arena: the whole solve is one launch (its iterations cost microseconds of work, a launch
-            # tens of them).
-            return int(sk.cg_solve(m, control, cons, guess, cg, h, self.cg_tolerance, self._cg_floor,
-                                   self.cg_max_iterations))
         if sk.cg_begin(m, control, cons, guess, cg, h, self.cg_tolerance, self._cg_floor) == 0:
             return 0
         for iteration in range(1, self.cg_max_iterations + 1):

@@ -1,4 +1,5 @@
-"""Serial and parallel loops (``Model(loops=...)``, :func:`fem.backend.serial_loop`) step the same bits.
+"""Serial and parallel loops (``Model(loops=...)``, :func:`fem.backend.serial_loop`) step the same bits, and
+so do damping solves that switch between the two ways while :class:`fem.solve_loops.SolveLoops` times them.
 
 A small arena runs its loops on the calling thread, a large one hands them to the worker threads; the choice
 only changes speed, so a body must step bitwise the same either way (or a character would step differently
@@ -43,7 +44,15 @@ SCENE = textwrap.dedent('''
         for i, (mesh, material) in enumerate(zip(meshes, materials)):
             builder.add_body(mesh, material, name=f"b{i}", damping=0.01 * (i + 1),
                              damping_model="diagonal" if i % 2 == 0 else "green")
-        model = builder.finalize(loops=loops)
+        if loops == "measured":  # an "auto" arena given parallel loops: its damping solves are timed both ways
+            from fem import backend
+            serial_loop, backend.serial_loop = backend.serial_loop, lambda *args: False
+            try:
+                model = builder.finalize()
+            finally:
+                backend.serial_loop = serial_loop
+        else:
+            model = builder.finalize(loops=loops)
         solver = Solver(model, volume=VolumeProjection(model, bodies=[2]))
         state, control = model.state(), model.control()
         rng = np.random.default_rng(3)
@@ -61,18 +70,27 @@ SCENE = textwrap.dedent('''
         for _ in range(steps):
             solver.step(state, state, control, 2e-4, colliders=[floor])
             contacts += solver.contact_count
-        return model, state.positions(), state.velocities(), contacts
+        return model, state.positions(), state.velocities(), contacts, solver.solve_loops
 ''')
 
 
 def _same_bits(run):
-    serial, xs, vs, contacts = run("serial")
-    parallel, xp, vp, contacts_parallel = run("parallel")
-    assert serial.serial_tets and serial.serial_vertices and serial.serial_sums
+    from fem.solve_loops import FIRST_PAIRS
+
+    serial, xs, vs, contacts, serial_loops = run("serial")
+    parallel, xp, vp, contacts_parallel, parallel_loops = run("parallel")
+    measured, xm, vm, contacts_measured, loops = run("measured")
+    assert serial.serial_tets and serial.serial_vertices and serial.serial_sums and serial_loops.serial is True
     assert not (parallel.serial_tets or parallel.serial_vertices or parallel.serial_sums)
-    assert contacts > 0 and contacts == contacts_parallel  # the contact branches ran, in both
-    assert np.array_equal(xs, xp), f"positions differ by up to {np.abs(xs - xp).max():.3g} m"
-    assert np.array_equal(vs, vp), f"velocities differ by up to {np.abs(vs - vp).max():.3g} m/s"
+    assert parallel_loops.serial is False and parallel_loops.serial_model is None
+    # The measured arena's solves ran both ways in its first steps, then the way with the lower median.
+    assert not (measured.serial_tets or measured.serial_vertices or measured.serial_sums)
+    assert len(loops.pairs) == FIRST_PAIRS
+    assert loops.serial == (np.median([s / p for s, p in loops.pairs]) <= 1.0)
+    assert contacts > 0 and contacts == contacts_parallel == contacts_measured  # the contact branches ran
+    for x, v in ((xp, vp), (xm, vm)):
+        assert np.array_equal(xs, x), f"positions differ by up to {np.abs(xs - x).max():.3g} m"
+        assert np.array_equal(vs, v), f"velocities differ by up to {np.abs(vs - v).max():.3g} m/s"
 
 
 def test_serial_and_parallel_loops_step_the_same_bits_f64(taichi_f64):
@@ -116,26 +134,83 @@ def test_auto_loops_follow_the_measured_handoff(taichi_f64):
         builder.finalize(loops="threads")
 
 
-def test_auto_runs_a_probed_arena_serially_exactly_where_the_probe_measured_it_faster(taichi_f64, monkeypatch):
-    """An arena the hand-off model would give parallel loops is probed (:mod:`fem.solve_probe`): every loop
-    class becomes serial exactly where the probe's serial solve was the faster, and an arena above
-    PROBE_MAX_TETS keeps the model's choice unprobed."""
-    from fem import backend, solve_probe
-    from fem.generators import box_tet_mesh
-    from fem.materials import StableNeoHookean
-    from fem.model import TET_LOOP_SECONDS, ModelBuilder
+class _Arena:
+    """What :class:`fem.solve_loops.SolveLoops` reads of a Model."""
 
-    builder = ModelBuilder()
-    builder.add_body(box_tet_mesh((10, 10, 10), (0.5, 0.5, 0.5)), StableNeoHookean(youngs_modulus=1e5,
-                     poisson_ratio=0.3, density=1000.0), damping=0.01)
-    assert not backend.serial_loop(6000, TET_LOOP_SECONDS)  # so the 6,000-tet box is probed
-    model = builder.finalize()
-    assert model.solve_probe is not None
-    serial_s, parallel_s = model.solve_probe
-    assert 0.0 < serial_s < 0.1 and 0.0 < parallel_s < 0.1  # seconds per probe iteration
-    all_serial = model.serial_tets and model.serial_vertices and model.serial_sums
-    assert all_serial == (serial_s <= parallel_s)
-    monkeypatch.setattr(solve_probe, "PROBE_MAX_TETS", 5000)
-    unprobed = builder.finalize()
-    assert unprobed.solve_probe is None
-    assert unprobed.serial_tets == backend.serial_loop(unprobed.tet_count, TET_LOOP_SECONDS)
+    def __init__(self, loops, serial):
+        self.loops = loops
+        self.serial_tets = self.serial_vertices = serial
+        self.serial_sums = True
+        self.vertex_count = 7
+
+
+def test_solve_loops_time_pairs_of_steps_and_follow_the_faster_way(taichi_f64):
+    """After the warm-up steps (one each way, not counted), pairs of consecutive steps are timed one each
+    way, FIRST_PAIRS back to back, then a pair RESAMPLE_STEPS steps after the last, the gap doubling while
+    the pairs agree with the way and falling back when one does not; a step without iterations does not count; the way is the faster in the median of the kept pairs, and follows a change. The view
+    serial solves compile for has every loop serial and the model's fields."""
+    from fem.solve_loops import (FIRST_PAIRS, MAX_RESAMPLE_STEPS, PAIRS_KEPT, RESAMPLE_STEPS, WARMUP_STEPS,
+                                  SolveLoops)
+
+    loops = SolveLoops(_Arena("auto", False))
+    assert loops.measured and loops.serial is None
+    view = loops.serial_model
+    assert view.serial_tets and view.serial_vertices and view.serial_sums and view.vertex_count == 7
+    faster = [True]  # the way that is faster now
+    ways = []
+
+    def step(iterations=100):
+        way = loops.next_serial()
+        ways.append(way)
+        seconds = 5.0 if len(ways) <= 2 * WARMUP_STEPS else (1.0 if way == faster[0] else 1.3)
+        loops.record(way, seconds * iterations, iterations)
+
+    step(), step()
+    assert ways == [True, False] and loops.pairs == []  # compile-sized warm-up steps are not counted
+    step(0)  # a pair whose first half had no iterations is dropped
+    step()
+    assert loops.pairs == [] and loops.serial is None
+    while loops.serial is None:
+        step()
+    assert len(ways) == 4 + 2 * FIRST_PAIRS and loops.serial is True
+    assert ways[4:8] == [True, False, False, True]  # the pairs alternate which way goes first
+    assert loops.seconds_per_iteration() == (1.0, 1.3)
+    gap = RESAMPLE_STEPS
+    for _ in range(3):  # pairs that agree with the way come twice as far apart each time
+        for _ in range(gap):
+            step()
+        assert ways[-gap:] == [True] * gap
+        pairs = len(loops.pairs)
+        step(), step()
+        assert sorted(ways[-2:]) == [False, True] and len(loops.pairs) == min(pairs + 1, PAIRS_KEPT)
+        gap = min(2 * gap, MAX_RESAMPLE_STEPS)
+    faster[0] = False  # the shot changes: parallel is now the faster
+    before = len(loops.pairs)
+    needed = next(k for k in range(1, 100) if min(k, PAIRS_KEPT) > min(before + k, PAIRS_KEPT) / 2)
+    for _ in range(gap):
+        step()
+    step(), step()  # the first pair that disagrees comes after the long gap...
+    assert sorted(ways[-2:]) == [False, True] and loops.serial is True and needed > 1
+    for _ in range(RESAMPLE_STEPS):  # ...and sets the gap back
+        step()
+    assert ways[-RESAMPLE_STEPS:] == [True] * RESAMPLE_STEPS
+    step(), step()
+    assert sorted(ways[-2:]) == [False, True]
+    while loops.serial:
+        step()
+    # The way follows once most of the kept pairs say so.
+    kept = min(before + needed, PAIRS_KEPT)
+    assert len(loops.pairs) == kept and sum(s > p for s, p in loops.pairs) == min(needed, kept)
+    assert loops.next_serial() is False
+
+
+def test_solve_loops_are_fixed_where_the_arena_is_all_serial_or_forced(taichi_f64):
+    from fem.solve_loops import SolveLoops
+
+    arena = _Arena("auto", True)
+    loops = SolveLoops(arena)
+    assert loops.serial is True and loops.serial_model is arena and not loops.measured
+    for forced, serial in (("parallel", False), ("serial", True)):
+        loops = SolveLoops(_Arena(forced, serial))
+        assert loops.serial is serial and loops.next_serial() is serial
+        assert loops.seconds_per_iteration() is None
