@@ -300,7 +300,7 @@ class Shot:
         first = shot.frame_start if frame_start is None else frame_start
         last = shot.frame_end if frame_end is None else frame_end
         model, solver = self.model, self.solver
-        measuring = solver.solve_loops.serial is None  # logs the way of the damping solves once chosen
+        measuring = solver.step_loops.serial is None  # logs the way of the damping solves once chosen
         # One State and Control per Shot: the kernels are compiled for these fields, so a second run of the
         # same Shot compiles nothing.
         if self._fields is None:
@@ -393,12 +393,12 @@ class Shot:
                 solver.apply_targets(state, control, dt)
                 self._drive(control, x, v, masses)
             check_frame_state(self.instances, *state.positions_and_velocities(), frame=frame)
-            if measuring and solver.solve_loops.serial is not None:
+            if measuring and solver.step_loops.serial is not None:
                 measuring = False
-                log.info("damping solves: %s (measured: %.2f ms serial, %.2f ms parallel per CG iteration)",
-                         "every loop serial, a solve per launch" if solver.solve_loops.serial
+                log.info("substeps: %s (measured: %.2f ms serial, %.2f ms parallel per CG iteration)",
+                         "every loop serial, a damping solve per launch" if solver.step_loops.serial
                          else "parallel loops, a launch per CG iteration",
-                         *(1e3 * t for t in solver.solve_loops.seconds_per_iteration()))
+                         *(1e3 * t for t in solver.step_loops.seconds_per_iteration()))
             if self.ranks.size > 1:  # the shot's numbers, not this rank's
                 contacts, stats["max_depth"] = self.ranks.sum(contacts), self.ranks.max(stats["max_depth"])
             stats["substeps"] += substeps

@@ -134,7 +134,7 @@ class Model:
     default) runs a class of loops serially on the calling thread where that is faster than handing it to
     the worker threads (:func:`fem.backend.serial_loop`: small arenas on the CPU, every loop with one
     thread, never on CUDA), and lets a Solver time its damping solves both ways, all serial in one launch or
-    with these loops (:class:`fem.solve_loops.SolveLoops`); "serial" and "parallel" force one way for all.
+    with these loops (:class:`fem.step_loops.StepLoops`); "serial" and "parallel" force one way for all.
     Both give the same bits. The choice is fixed here, because the kernels are compiled for it:
     ``serial_tets``, ``serial_vertices`` and ``serial_sums`` (bool).
     """
@@ -237,7 +237,7 @@ class Model:
                                                           self.host_body_vertex_count)
         self.chunk_count = len(chunk_start)
         self.host_chunk_start = chunk_start
-        #: "auto", "serial" or "parallel", as given (:class:`fem.solve_loops.SolveLoops` measures the damping
+        #: "auto", "serial" or "parallel", as given (:class:`fem.step_loops.StepLoops` measures the damping
         #: solves of an "auto" arena).
         self.loops = loops
         if loops == "auto":

@@ -38,7 +38,7 @@ from . import contact_kernels as ck
 from . import force_kernels as fk
 from . import solver_kernels as sk
 from .model import Control, Model, State
-from .solve_loops import SolveLoops
+from .step_loops import StepLoops
 
 
 class SimulationError(RuntimeError):
@@ -145,11 +145,10 @@ class Solver:
         #: A shot across MPI ranks sets it to an any-reduction over the ranks, so the contact branches, which
         #: re-solve every body, run in every rank's arena exactly when they run in the one-process arena.
         self.agree = bool
-        #: How the damping solves run (:class:`fem.solve_loops.SolveLoops`: timed both ways along the run
+        #: How the steps run their loops (:class:`fem.step_loops.StepLoops`: timed both ways along the run
         #: where the Model's loops are "auto" and not all serial).
-        self.solve_loops = SolveLoops(model)
-        self._serial_solves = bool(self.solve_loops.next_serial())
-        self._solve_seconds = 0.0
+        self.step_loops = StepLoops(model)
+        self._serial_step = bool(self.step_loops.next_serial())
 
     # -- public API ---------------------------------------------------------------------------------------
 
@@ -165,16 +164,18 @@ class Solver:
         """
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"Solver.step: dt must be finite and > 0, got {dt}")
-        m, h = self.model, 0.5 * dt
+        h = 0.5 * dt
         g = tuple(float(c) for c in self.gravity)
         cons = self._constraints
-        loops = self.solve_loops
-        self._serial_solves = loops.next_serial()
-        self._solve_seconds = 0.0
+        loops = self.step_loops
+        self._serial_step = loops.next_serial()
+        started = time.perf_counter()
+        # The step's kernels run over the Model, or over its all-serial view where this step runs serially.
+        m = loops.serial_model if self._serial_step else self.model
         ck.load_pins(m, control, cons)
         # Position update at x^n; contacts found on the predicted positions enter the damping solve as
         # constraints, then friction (fem-anchors 2.1 step 4).
-        self._elastic(control, state_in.x)
+        self._elastic(control, state_in.x, m)
         sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
         # Initial guess: the explicit kick M^-1 rhs (half_step_rhs leaves it in w). Its residual h D M^-1 rhs
         # is the damping's alone: no net force or torque, and with the mass preconditioner CG keeps it so, so
@@ -200,7 +201,7 @@ class Solver:
         # Velocity update at x^{n+1}: a second half kick from v^{n+1/2}, with the damping of the whole step
         # trapezoidal (the D (v^n - v^{n+1/2}) term of the right-hand side).
         x1 = self._x_new
-        self._elastic(control, x1)
+        self._elastic(control, x1, m)
         # Initial guess: the explicit kick M^-1 rhs, as for the position solve (both in one launch).
         sk.velocity_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
         if in_contact:
@@ -218,7 +219,7 @@ class Solver:
         self.step_count += 1
         self.last_cg_iterations = (it_pos, it_vel)
         if loops.measured:
-            loops.record(self._serial_solves, self._solve_seconds, it_pos + it_vel)
+            loops.record(self._serial_step, time.perf_counter() - started, it_pos + it_vel)
         if bad:
             self._raise_non_finite()
 
@@ -262,17 +263,17 @@ class Solver:
 
     def forces(self, state: State, control: Control) -> np.ndarray:
         """Elastic nodal forces [N] at ``state.x``, shape (vertex_count, 3)."""
-        self._elastic(control, state.x)
+        self._elastic(control, state.x, self.model)
         return self._force.to_numpy().astype(np.float64)
 
     def tet_corner_forces(self, state: State, control: Control) -> np.ndarray:
         """Elastic force of every tet on each of its 4 corners [N], shape (tet_count, 4, 3)."""
-        self._elastic(control, state.x)
+        self._elastic(control, state.x, self.model)
         return fk.elastic_corner_forces(self.model, self._tet_force)
 
     def damping_forces(self, state: State, control: Control) -> np.ndarray:
         """Damping forces D(x) v [N] at ``state``, shape (vertex_count, 3)."""
-        self._elastic(control, state.x)
+        self._elastic(control, state.x, self.model)
         fk.damping_tet_forces(self.model, control, state.v, self._tet_u, self._tet_v, self._tet_force)
         fk.gather_vertex_forces(self.model, self._tet_force, self._force)
         return self._force.to_numpy().astype(np.float64)
@@ -316,24 +317,20 @@ class Solver:
 
     # -- internals ----------------------------------------------------------------------------------------
 
-    def _elastic(self, control: Control, x) -> None:
-        fk.elastic_vertex_forces(self.model, control, x, self._tet_u, self._tet_v, self._tet_force, self._force)
+    def _elastic(self, control: Control, x, model) -> None:
+        fk.elastic_vertex_forces(model, control, x, self._tet_u, self._tet_v, self._tet_force, self._force)
 
     def _solve_damping(self, control: Control, guess, h: float) -> int:
         """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body, at the positions x
         of the last elastic pass (whose damping frames the products read); returns the iteration count. Runs
-        as this step's ``_serial_solves`` says (:attr:`solve_loops`), timed into ``_solve_seconds``."""
+        as this step's ``_serial_step`` says (:attr:`step_loops`)."""
         cons, cg = self._constraints, self._cg
-        started = time.perf_counter()
-        if self._serial_solves:
+        if self._serial_step:
             # The whole solve is one launch, every loop on the calling thread (where its iterations cost less
             # than a launch and the hand-offs to the worker threads would).
-            iterations = int(sk.cg_solve(self.solve_loops.serial_model, control, cons, guess, cg, h,
-                                         self.cg_tolerance, self._cg_floor, self.cg_max_iterations))
-        else:
-            iterations = self._solve_per_iteration(control, guess, h)
-        self._solve_seconds += time.perf_counter() - started
-        return iterations
+            return int(sk.cg_solve(self.step_loops.serial_model, control, cons, guess, cg, h,
+                                   self.cg_tolerance, self._cg_floor, self.cg_max_iterations))
+        return self._solve_per_iteration(control, guess, h)
 
     def _solve_per_iteration(self, control: Control, guess, h: float) -> int:
         """:meth:`_solve_damping` with the Model's loops, a launch per CG iteration."""

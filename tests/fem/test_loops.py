@@ -1,5 +1,5 @@
 """Serial and parallel loops (``Model(loops=...)``, :func:`fem.backend.serial_loop`) step the same bits, and
-so do damping solves that switch between the two ways while :class:`fem.solve_loops.SolveLoops` times them.
+so do damping solves that switch between the two ways while :class:`fem.step_loops.StepLoops` times them.
 
 A small arena runs its loops on the calling thread, a large one hands them to the worker threads; the choice
 only changes speed, so a body must step bitwise the same either way (or a character would step differently
@@ -70,12 +70,12 @@ SCENE = textwrap.dedent('''
         for _ in range(steps):
             solver.step(state, state, control, 2e-4, colliders=[floor])
             contacts += solver.contact_count
-        return model, state.positions(), state.velocities(), contacts, solver.solve_loops
+        return model, state.positions(), state.velocities(), contacts, solver.step_loops
 ''')
 
 
 def _same_bits(run):
-    from fem.solve_loops import FIRST_PAIRS
+    from fem.step_loops import FIRST_PAIRS
 
     serial, xs, vs, contacts, serial_loops = run("serial")
     parallel, xp, vp, contacts_parallel, parallel_loops = run("parallel")
@@ -135,7 +135,7 @@ def test_auto_loops_follow_the_measured_handoff(taichi_f64):
 
 
 class _Arena:
-    """What :class:`fem.solve_loops.SolveLoops` reads of a Model."""
+    """What :class:`fem.step_loops.StepLoops` reads of a Model."""
 
     def __init__(self, loops, serial):
         self.loops = loops
@@ -144,25 +144,26 @@ class _Arena:
         self.vertex_count = 7
 
 
-def test_solve_loops_time_pairs_of_steps_and_follow_the_faster_way(taichi_f64):
+def test_step_loops_time_pairs_of_steps_and_follow_the_faster_way(taichi_f64):
     """After the warm-up steps (one each way, not counted), pairs of consecutive steps are timed one each
     way, FIRST_PAIRS back to back, then a pair RESAMPLE_STEPS steps after the last, the gap doubling while
     the pairs agree with the way and falling back when one does not; a step without iterations does not count; the way is the faster in the median of the kept pairs, and follows a change. The view
     serial solves compile for has every loop serial and the model's fields."""
-    from fem.solve_loops import (FIRST_PAIRS, MAX_RESAMPLE_STEPS, PAIRS_KEPT, RESAMPLE_STEPS, WARMUP_STEPS,
-                                  SolveLoops)
+    from fem.step_loops import (FIRST_PAIRS, HYSTERESIS, MAX_RESAMPLE_STEPS, PAIRS_KEPT, RESAMPLE_STEPS,
+                                 WARMUP_STEPS, StepLoops)
 
-    loops = SolveLoops(_Arena("auto", False))
+    loops = StepLoops(_Arena("auto", False))
     assert loops.measured and loops.serial is None
     view = loops.serial_model
     assert view.serial_tets and view.serial_vertices and view.serial_sums and view.vertex_count == 7
     faster = [True]  # the way that is faster now
+    slower = [1.3]  # the other way's seconds over the faster's
     ways = []
 
     def step(iterations=100):
         way = loops.next_serial()
         ways.append(way)
-        seconds = 5.0 if len(ways) <= 2 * WARMUP_STEPS else (1.0 if way == faster[0] else 1.3)
+        seconds = 5.0 if len(ways) <= 2 * WARMUP_STEPS else (1.0 if way == faster[0] else slower[0])
         loops.record(way, seconds * iterations, iterations)
 
     step(), step()
@@ -184,33 +185,36 @@ def test_solve_loops_time_pairs_of_steps_and_follow_the_faster_way(taichi_f64):
         step(), step()
         assert sorted(ways[-2:]) == [False, True] and len(loops.pairs) == min(pairs + 1, PAIRS_KEPT)
         gap = min(2 * gap, MAX_RESAMPLE_STEPS)
-    faster[0] = False  # the shot changes: parallel is now the faster
-    before = len(loops.pairs)
-    needed = next(k for k in range(1, 100) if min(k, PAIRS_KEPT) > min(before + k, PAIRS_KEPT) / 2)
+    assert 1.03 < 1.0 + HYSTERESIS < 1.3
+    faster[0], slower[0] = False, 1.03  # parallel now 3 % faster: within the hysteresis
     for _ in range(gap):
         step()
     step(), step()  # the first pair that disagrees comes after the long gap...
-    assert sorted(ways[-2:]) == [False, True] and loops.serial is True and needed > 1
+    assert ways[-gap - 2:-2] == [True] * gap and sorted(ways[-2:]) == [False, True]
     for _ in range(RESAMPLE_STEPS):  # ...and sets the gap back
         step()
-    assert ways[-RESAMPLE_STEPS:] == [True] * RESAMPLE_STEPS
     step(), step()
-    assert sorted(ways[-2:]) == [False, True]
+    assert ways[-RESAMPLE_STEPS - 2:-2] == [True] * RESAMPLE_STEPS and sorted(ways[-2:]) == [False, True]
+    for _ in range(PAIRS_KEPT * (RESAMPLE_STEPS + 2)):
+        step()
+    assert len(loops.pairs) == PAIRS_KEPT and all(abs(s / p - 1.03) < 1e-9 for s, p in loops.pairs)
+    assert loops.serial is True  # every kept pair says parallel, by less than the hysteresis
+    slower[0] = 1.3  # parallel 30 % faster: the way follows once most of the kept pairs say so
+    started = len(ways)
     while loops.serial:
         step()
-    # The way follows once most of the kept pairs say so.
-    kept = min(before + needed, PAIRS_KEPT)
-    assert len(loops.pairs) == kept and sum(s > p for s, p in loops.pairs) == min(needed, kept)
+    assert sum(s / p > 1.2 for s, p in loops.pairs) == PAIRS_KEPT // 2 + 1
+    assert len(ways) - started <= (PAIRS_KEPT // 2 + 1) * (RESAMPLE_STEPS + 2)
     assert loops.next_serial() is False
 
 
-def test_solve_loops_are_fixed_where_the_arena_is_all_serial_or_forced(taichi_f64):
-    from fem.solve_loops import SolveLoops
+def test_step_loops_are_fixed_where_the_arena_is_all_serial_or_forced(taichi_f64):
+    from fem.step_loops import StepLoops
 
     arena = _Arena("auto", True)
-    loops = SolveLoops(arena)
+    loops = StepLoops(arena)
     assert loops.serial is True and loops.serial_model is arena and not loops.measured
     for forced, serial in (("parallel", False), ("serial", True)):
-        loops = SolveLoops(_Arena(forced, serial))
+        loops = StepLoops(_Arena(forced, serial))
         assert loops.serial is serial and loops.next_serial() is serial
         assert loops.seconds_per_iteration() is None
