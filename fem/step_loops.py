@@ -32,8 +32,9 @@ FIRST_PAIRS = 3
 PAIRS_KEPT = 7
 
 #: Once chosen, a pair is timed again this many steps after the last; the gap doubles, up to
-#: :data:`MAX_RESAMPLE_STEPS`, each time a pair agrees with the way, and falls back when one does not (a step
-#: the other way cost 4 % of a 30-character frame at one in 16: serial iterations are 1.7x the parallel there).
+#: :data:`MAX_RESAMPLE_STEPS`, each time a pair agrees with the way, and falls back when one does not (one step
+#: in 16 the other way would cost some 4 % of a 30-character frame, whose serial iterations take 1.7x the
+#: parallel; with the doubling, 53 of 5,512 iterations in three frames ran the slower way, 0.4 %, measured).
 RESAMPLE_STEPS = 16
 MAX_RESAMPLE_STEPS = 512
 
@@ -47,8 +48,8 @@ HYSTERESIS = 0.05
 @backend.kernel_object
 class SerialLoops:
     """``model`` with every loop class serial, for compiling a step's kernels that way (a damping solve in one
-    launch): the three loop flags (``serial_tets``, ``serial_vertices``, ``serial_sums``) are True, every other attribute is the
-    model's (the same fields)."""
+    launch): the three loop flags (``serial_tets``, ``serial_vertices``, ``serial_sums``) are True, every
+    other attribute is the model's (the same fields)."""
 
     def __init__(self, model):
         self._model = model

@@ -147,8 +147,9 @@ class _Arena:
 def test_step_loops_time_pairs_of_steps_and_follow_the_faster_way(taichi_f64):
     """After the warm-up steps (one each way, not counted), pairs of consecutive steps are timed one each
     way, FIRST_PAIRS back to back, then a pair RESAMPLE_STEPS steps after the last, the gap doubling while
-    the pairs agree with the way and falling back when one does not; a step without iterations does not count; the way is the faster in the median of the kept pairs, and follows a change. The view
-    serial solves compile for has every loop serial and the model's fields."""
+    the pairs agree with the way and falling back when one does not; a step without iterations does not
+    count; the way is the faster in the median of the kept pairs, and follows a change larger than
+    HYSTERESIS. The view serial steps compile for has every loop serial and the model's fields."""
     from fem.step_loops import (FIRST_PAIRS, HYSTERESIS, MAX_RESAMPLE_STEPS, PAIRS_KEPT, RESAMPLE_STEPS,
                                  WARMUP_STEPS, StepLoops)
 
