@@ -17,6 +17,7 @@ moved, since a position projection would change the angular momentum by dt J x v
 
 import taichi as ti
 
+from fem import launch
 from .collider_kernels import closest_point_triangle
 
 
@@ -30,7 +31,7 @@ def _hash(c, mask: ti.i32):
     return ((c[0] * 73856093) ^ (c[1] * 19349663) ^ (c[2] * 83492791)) & mask
 
 
-@ti.kernel
+@launch.kernel
 def grid_count(model: ti.template(), x: ti.template(), tet_body: ti.template(), body_active: ti.template(),
                count: ti.template(), h: float, mask: ti.i32):
     for k in count:
@@ -45,7 +46,7 @@ def grid_count(model: ti.template(), x: ti.template(), tet_body: ti.template(), 
                 ti.atomic_add(count[_hash(ti.Vector([i, j, k]), mask)], 1)
 
 
-@ti.kernel
+@launch.kernel
 def grid_prefix(count: ti.template(), start: ti.template(), cursor: ti.template()) -> ti.i32:
     total = 0
     ti.loop_config(serialize=True)
@@ -57,7 +58,7 @@ def grid_prefix(count: ti.template(), start: ti.template(), cursor: ti.template(
     return total
 
 
-@ti.kernel
+@launch.kernel
 def grid_fill(model: ti.template(), x: ti.template(), tet_body: ti.template(), body_active: ti.template(),
               cursor: ti.template(), entries: ti.template(), h: float, mask: ti.i32):
     for t in tet_body:
@@ -85,7 +86,7 @@ def _barycentric(model: ti.template(), x: ti.template(), t, p):
     return b, det > 0.0
 
 
-@ti.kernel
+@launch.kernel
 def detect(model: ti.template(), x: ti.template(), tet_body: ti.template(), surface_vertex: ti.template(),
            surface_body: ti.template(), body_active: ti.template(), pair_mask: ti.template(),
            face: ti.template(), body_face_start: ti.template(), start: ti.template(), entries: ti.template(),
@@ -132,7 +133,7 @@ def detect(model: ti.template(), x: ti.template(), tet_body: ti.template(), surf
     return found
 
 
-@ti.kernel
+@launch.kernel
 def max_depth(rec_tet: ti.template(), rec_depth: ti.template()) -> float:
     deepest = 0.0
     for s in rec_tet:
@@ -141,7 +142,7 @@ def max_depth(rec_tet: ti.template(), rec_depth: ti.template()) -> float:
     return deepest
 
 
-@ti.kernel
+@launch.kernel
 def respond(model: ti.template(), v: ti.template(), surface_vertex: ti.template(), rec_tet: ti.template(),
             rec_bary: ti.template(), rec_normal: ti.template(), rec_depth: ti.template(), dt: float,
             mu: float, max_push_speed: float):

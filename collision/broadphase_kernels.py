@@ -5,8 +5,10 @@ Atomic min/max give the same result in any order (unlike float sums), so the bou
 
 import taichi as ti
 
+from fem import launch
 
-@ti.kernel
+
+@launch.kernel
 def body_bounds(model: ti.template(), x: ti.template(), bounds: ti.template()):
     """bounds[b, 0] = lower, bounds[b, 1] = upper corner [m] of body b's vertices."""
     ti.loop_config(serialize=model.serial_sums)

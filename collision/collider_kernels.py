@@ -14,6 +14,8 @@ friction [24], thickness [25], local bounds for meshes lower [26:29], upper [29:
 
 import taichi as ti
 
+from fem import launch
+
 KIND_FREE = 0
 KIND_NORMAL = 2
 
@@ -158,7 +160,7 @@ def _mark(cons: ti.template(), i, x, w, dt, prm: ti.template(), shape: ti.i32, p
     cons.surface_velocity[i] = _vec(prm, 12) + _vec(prm, 15).cross(q - c)
 
 
-@ti.kernel
+@launch.kernel
 def analytic_detect(model: ti.template(), cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, shape: ti.i32,
                     prm: ti.types.ndarray()) -> ti.i32:
     R = _rotation(prm)
@@ -175,7 +177,7 @@ def analytic_detect(model: ti.template(), cons: ti.template(), x: ti.template(),
     return count
 
 
-@ti.kernel
+@launch.kernel
 def mesh_detect(model: ti.template(), cons: ti.template(), x: ti.template(), w: ti.template(), dt: float, tri: ti.template(),
                 prm: ti.types.ndarray()) -> ti.i32:
     R = _rotation(prm)
@@ -196,7 +198,7 @@ def mesh_detect(model: ti.template(), cons: ti.template(), x: ti.template(), w: 
     return count
 
 
-@ti.kernel
+@launch.kernel
 def analytic_query(shape: ti.i32, prm: ti.types.ndarray(), points: ti.types.ndarray(),
                    out: ti.types.ndarray()):
     """Per world point: phi, world normal, surface velocity at the closest point -> out (N, 7)."""
@@ -208,7 +210,7 @@ def analytic_query(shape: ti.i32, prm: ti.types.ndarray(), points: ti.types.ndar
         _store_query(prm, out, k, p, phi, R @ n_local, c)
 
 
-@ti.kernel
+@launch.kernel
 def mesh_query(tri: ti.template(), prm: ti.types.ndarray(), points: ti.types.ndarray(),
                out: ti.types.ndarray()):
     R = _rotation(prm)

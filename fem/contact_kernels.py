@@ -13,6 +13,8 @@ v^{n+1/2}, the velocity update from v^{n+1/2} to v^{n+1}.
 
 import taichi as ti
 
+from . import launch
+
 KIND_FREE = 0
 KIND_FULL = 1
 KIND_NORMAL = 2
@@ -31,7 +33,7 @@ def project(cons: ti.template(), i, r):
     return result
 
 
-@ti.kernel
+@launch.kernel
 def load_pins(model: ti.template(), control: ti.template(), cons: ti.template()):
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
@@ -44,7 +46,7 @@ def load_pins(model: ti.template(), control: ti.template(), cons: ti.template())
         cons.impulse[i] = 0.0
 
 
-@ti.kernel
+@launch.kernel
 def count_contacts(model: ti.template(), cons: ti.template()) -> ti.i32:
     total = 0
     ti.loop_config(serialize=model.serial_vertices)
@@ -90,7 +92,7 @@ def friction_position(cons: ti.template(), w: ti.template(), i):
     return sticking
 
 
-@ti.kernel
+@launch.kernel
 def velocity_constraints(model: ti.template(), control: ti.template(), cons: ti.template()):
     """Constraints of the velocity update from the contacts of the position update.
 

@@ -17,6 +17,7 @@ there). Rounded differently from those passes, within round-off of them.
 
 import taichi as ti
 
+from . import launch
 from .lane_funcs import deformation_gradient, load_block, store_block, stress_corner_forces
 from .svd_kernels import signed_svd_lanes
 
@@ -61,7 +62,7 @@ def corotated_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b0
         b00, b01, b02, b10, b11, b12, b20, b21, b22)
 
 
-@ti.kernel
+@launch.kernel
 def corotated_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(ndim=1),
                            shape: ti.types.ndarray(ndim=1), parameters: ti.types.ndarray(ndim=1), force: ti.types.ndarray(ndim=1),
                            first_block: ti.i32, block_count: ti.i32, width: ti.template(),

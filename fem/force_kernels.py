@@ -32,6 +32,7 @@ import numpy as np
 import taichi as ti
 
 from . import backend
+from . import launch
 from . import lanes as lk
 from . import svd_kernels as sv
 from .material_kernels import (energy_density, invariant_energy_density, invariant_stress_coefficients,
@@ -61,7 +62,7 @@ def _shape_matrix(model: ti.template(), control: ti.template(), t):
     return control.tet_shape[t]
 
 
-@ti.kernel
+@launch.kernel
 def tet_constants(model: ti.template(), control: ti.template(), stretch_inverse: ti.types.ndarray(ndim=3),
                   tet_slot: ti.types.ndarray(ndim=1), model_parameters: ti.types.ndarray(ndim=1),
                   lane_shape: ti.types.ndarray(ndim=1), lane_parameters: ti.types.ndarray(ndim=1),
@@ -152,7 +153,7 @@ def _invariant_energy(model: ti.template(), control: ti.template(), x: ti.templa
                                                             model.tet_material_parameters[t], ic, J)
 
 
-@ti.kernel
+@launch.kernel
 def elastic_tet_forces_invariant(model: ti.template(), control: ti.template(), x: ti.template(),
                                  tet_force: ti.template()):
     """Elastic corner forces at positions ``x`` of the tets that need no SVD and take no lanes:
@@ -163,7 +164,7 @@ def elastic_tet_forces_invariant(model: ti.template(), control: ti.template(), x
             _invariant_corner_forces(model, control, x, tet_force, t)
 
 
-@ti.kernel
+@launch.kernel
 def tet_energies_invariant(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
     """Elastic energy [J] at positions ``x`` of the tets that need no SVD, from I_C and J."""
     ti.loop_config(serialize=model.serial_tets)
@@ -181,7 +182,7 @@ def _svd_read(svd: ti.types.ndarray(), t):
     return U, sigma, V
 
 
-@ti.kernel
+@launch.kernel
 def elastic_tet_forces_scalar(model: ti.template(), control: ti.template(), x: ti.template(),
                               tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """SVD (``ti.svd``, one tet per loop item) and elastic corner forces of every tet at positions ``x``; keeps
@@ -198,7 +199,7 @@ def elastic_tet_forces_scalar(model: ti.template(), control: ti.template(), x: t
             _invariant_corner_forces(model, control, x, tet_force, t)
 
 
-@ti.kernel
+@launch.kernel
 def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.template(),
                           svd: ti.types.ndarray(ndim=2)):
     """F = Ds B of every tet at positions ``x`` into rows 0-8 of the lane scratch ``svd``."""
@@ -209,7 +210,7 @@ def deformation_gradients(model: ti.template(), control: ti.template(), x: ti.te
             svd[sv.ROW_U + 3 * i + j, t] = F[i, j]
 
 
-@ti.kernel
+@launch.kernel
 def elastic_tet_forces_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                                 tet_u: ti.template(), tet_v: ti.template(), tet_force: ti.template()):
     """Elastic corner forces of the tets that need the SVD and take no lanes, from the U, sigma, V of the lane
@@ -315,7 +316,7 @@ def damping_pass(model: ti.template(), control: ti.template(), w: ti.template(),
         damping_corner_forces(model, control, w, tet_u, tet_v, tet_force, t)
 
 
-@ti.kernel
+@launch.kernel
 def damping_tet_forces(model: ti.template(), control: ti.template(), w: ti.template(), tet_u: ti.template(),
                        tet_v: ti.template(), tet_force: ti.template()):
     """Corner forces D(x) w of the damping stress for velocities ``w``, at the positions x of the last
@@ -323,7 +324,7 @@ def damping_tet_forces(model: ti.template(), control: ti.template(), w: ti.templ
     damping_pass(model, control, w, tet_u, tet_v, tet_force)
 
 
-@ti.kernel
+@launch.kernel
 def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti.template()):
     """out[i] = sum of the corner forces of vertex i, in the Model's fixed incidence order."""
     ti.loop_config(serialize=model.serial_vertices)
@@ -335,7 +336,7 @@ def gather_vertex_forces(model: ti.template(), tet_force: ti.template(), out: ti
         out[i] = total
 
 
-@ti.kernel
+@launch.kernel
 def gather_elastic_vertex_forces(model: ti.template(), control: ti.template(), x: ti.template(),
                                  tet_force: ti.template(), lane_force: ti.types.ndarray(ndim=1),
                                  tet_u: ti.template(), out: ti.template()):
@@ -375,7 +376,7 @@ def _tet_energy(model: ti.template(), control: ti.template(), t, sigma):
     return control.tet_volume[t] * energy_density(model.tet_material_kind[t], model.tet_material_parameters[t], sigma)
 
 
-@ti.kernel
+@launch.kernel
 def tet_energies_scalar(model: ti.template(), control: ti.template(), x: ti.template(), out: ti.template()):
     """Elastic energy of every tet [J] at positions ``x`` (``ti.svd``)."""
     ti.loop_config(serialize=model.serial_tets)
@@ -388,7 +389,7 @@ def tet_energies_scalar(model: ti.template(), control: ti.template(), x: ti.temp
             out[t] = _invariant_energy(model, control, x, t)
 
 
-@ti.kernel
+@launch.kernel
 def tet_energies_from_svd(model: ti.template(), control: ti.template(), svd: ti.types.ndarray(ndim=2),
                           out: ti.template()):
     """Elastic energy [J] of the tets that need the SVD, from the sigma of the lane scratch ``svd``."""
@@ -414,7 +415,7 @@ def tet_energies(model, control, x, out) -> None:
         tet_energies_invariant(model, control, x, out)
 
 
-@ti.kernel
+@launch.kernel
 def max_strain_rate(model: ti.template(), control: ti.template(), v: ti.template()) -> float:
     """max over tets of max |F_dot_ij| [1/s] (an exact max, so order-independent)."""
     result = 0.0

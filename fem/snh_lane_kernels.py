@@ -13,6 +13,7 @@ per precision rather than once per Model.
 
 import taichi as ti
 
+from . import launch
 from .lane_funcs import deformation_gradient, load_block, store_block, stress_corner_forces
 
 
@@ -44,7 +45,7 @@ def snh_corner_forces(d00, d01, d02, d10, d11, d12, d20, d21, d22, b00, b01, b02
                                 a * f22 + b * c22, b00, b01, b02, b10, b11, b12, b20, b21, b22)
 
 
-@ti.kernel
+@launch.kernel
 def snh_forces_lanes(x: ti.types.ndarray(ndim=1), tets: ti.types.ndarray(ndim=1),
                      shape: ti.types.ndarray(ndim=1), parameters: ti.types.ndarray(ndim=1), force: ti.types.ndarray(ndim=1), first_block: ti.i32,
                      block_count: ti.i32, width: ti.template()):

@@ -13,6 +13,7 @@ the residual and search directions are filtered by the per-vertex projection.
 
 import taichi as ti
 
+from . import launch
 from .contact_kernels import KIND_FULL, KIND_NORMAL, contact_impulse, friction_position, friction_velocity, project
 from . import preconditioner as pc
 from .force_kernels import damping_corner_forces, damping_pass
@@ -31,7 +32,7 @@ def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.templ
     return value
 
 
-@ti.kernel
+@launch.kernel
 def position_friction(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(),
                       h: float) -> ti.i32:
     """After the position solve in contact, in one launch: (M - h D) w of the solution cg.w (the damping frames
@@ -47,7 +48,7 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
     return sticking
 
 
-@ti.kernel
+@launch.kernel
 def velocity_friction(model: ti.template(), control: ti.template(), cons: ti.template(), cg: ti.template(),
                       h: float):
     """After the velocity solve in contact, in one launch: each normal-constrained vertex's impulse from
@@ -71,7 +72,7 @@ def chunk_sum(model: ti.template(), vertex_term: ti.template(), c):
     return s
 
 
-@ti.kernel
+@launch.kernel
 def half_step_rhs(model: ti.template(), control: ti.template(), v: ti.template(), force: ti.template(),
                   gx: float, gy: float, gz: float, h: float, cg: ti.template()):
     """cg.rhs = M v + h (f_elastic + M (g + a_body)), gravity g = (gx, gy, gz) [m/s^2], and the position
@@ -230,7 +231,7 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
     return active
 
 
-@ti.kernel
+@launch.kernel
 def cg_begin(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
              x: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float) -> ti.i32:
     """The start of a damping solve (:func:`_cg_start`) in one launch; returns the bodies active."""
@@ -306,14 +307,14 @@ def _cg_iteration(model: ti.template(), control: ti.template(), cons: ti.templat
     return active
 
 
-@ti.kernel
+@launch.kernel
 def cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template(), x: ti.template(),
                  cg: ti.template(), h: float) -> ti.i32:
     """One CG iteration (:func:`_cg_iteration`) in one launch; returns the bodies still active."""
     return _cg_iteration(model, control, cons, x, cg, h)
 
 
-@ti.kernel
+@launch.kernel
 def cg_solve(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
              x: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float,
              max_iterations: ti.i32) -> ti.i32:
@@ -342,7 +343,7 @@ def _constrained(cons: ti.template(), i, value):
     return result
 
 
-@ti.kernel
+@launch.kernel
 def advance_positions(model: ti.template(), x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template()):
     """x_out = x0 + dt w."""
     ti.loop_config(serialize=model.serial_vertices)
@@ -350,7 +351,7 @@ def advance_positions(model: ti.template(), x0: ti.template(), w: ti.template(),
         x_out[i] = x0[i] + dt * w[i]
 
 
-@ti.kernel
+@launch.kernel
 def velocity_rhs(model: ti.template(), control: ti.template(), v: ti.template(), force: ti.template(),
                  gx: float, gy: float, gz: float, h: float, cg: ti.template()):
     """cg.rhs = M w + h (f_elastic + M (g + a_body)) + h D(x) d for w = cg.w = v^{n+1/2} and d = v - w, and
@@ -398,7 +399,7 @@ def _flag_chunks(model: ti.template(), vertex_term: ti.template(), chunk_flag: t
     return total
 
 
-@ti.kernel
+@launch.kernel
 def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), vertex_term: ti.template(),
                      chunk_flag: ti.template()) -> ti.i32:
     """chunk_flag[c] = 1 where chunk c holds a NaN or infinite position or velocity; returns how many."""
@@ -408,7 +409,7 @@ def count_non_finite(model: ti.template(), x: ti.template(), v: ti.template(), v
     return _flag_chunks(model, vertex_term, chunk_flag)
 
 
-@ti.kernel
+@launch.kernel
 def finish_step(model: ti.template(), control: ti.template(), x_new: ti.template(), w: ti.template(),
                 x: ti.template(), v: ti.template(), dt: float, springs: ti.template(), vertex_term: ti.template(),
                 chunk_flag: ti.template()) -> ti.i32:
@@ -441,7 +442,7 @@ def _target_spring(model: ti.template(), control: ti.template(), i, x, v, dt):
     return x_out, v_out
 
 
-@ti.kernel
+@launch.kernel
 def target_springs(model: ti.template(), control: ti.template(), x: ti.template(), v: ti.template(), dt: float):
     """Backward Euler of each vertex's target spring, split after the Newmark step (fem-anchors 2.3).
 

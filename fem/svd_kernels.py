@@ -37,6 +37,7 @@ import math
 import taichi as ti
 
 from . import backend
+from . import launch
 
 #: gamma = cot^2(pi/8): below it the approximate half angle is used, above it the fixed pi/4 rotation.
 _GAMMA = 3.0 + 2.0 * math.sqrt(2.0)
@@ -279,7 +280,7 @@ def signed_svd_lanes(a00, a01, a02, a10, a11, a12, a20, a21, a22, sweep_count: t
             v00, v01, v02, v10, v11, v12, v20, v21, v22, sigma0, sigma1, sigma2)
 
 
-@ti.kernel
+@launch.kernel
 def svd_lanes(svd: ti.types.ndarray(ndim=2), width: ti.template(), sweep_count: ti.template(),
               tiny: ti.template(), converged: ti.template()):
     """U, V, sigma of the matrices in rows 0-8 of ``svd`` (21, lane_count), ``width`` matrices per loop item;

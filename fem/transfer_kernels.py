@@ -8,8 +8,10 @@ a shot does a handful of them every substep, and in a small arena the hand-off c
 
 import taichi as ti
 
+from . import launch
 
-@ti.kernel
+
+@launch.kernel
 def upload_vectors(values: ti.types.ndarray(ndim=2), out: ti.template(), serial: ti.template()):
     """out[i] = values[i] for a 3-vector field, values shape (n, 3)."""
     ti.loop_config(serialize=serial)
@@ -17,7 +19,7 @@ def upload_vectors(values: ti.types.ndarray(ndim=2), out: ti.template(), serial:
         out[i] = ti.Vector([values[i, 0], values[i, 1], values[i, 2]])
 
 
-@ti.kernel
+@launch.kernel
 def download_vectors(field: ti.template(), out: ti.types.ndarray(ndim=2), serial: ti.template()):
     """out[i] = field[i] for a 3-vector field, out shape (n, 3)."""
     ti.loop_config(serialize=serial)
@@ -26,7 +28,7 @@ def download_vectors(field: ti.template(), out: ti.types.ndarray(ndim=2), serial
             out[i, d] = field[i][d]
 
 
-@ti.kernel
+@launch.kernel
 def copy_vector_pairs(source_a: ti.template(), source_b: ti.template(), out_a: ti.template(), out_b: ti.template(),
                       serial: ti.template()):
     """out_a[i] = source_a[i] and out_b[i] = source_b[i], four 3-vector fields of one length, in one launch."""
@@ -36,7 +38,7 @@ def copy_vector_pairs(source_a: ti.template(), source_b: ti.template(), out_a: t
         out_b[i] = source_b[i]
 
 
-@ti.kernel
+@launch.kernel
 def download_vector_pairs(field_a: ti.template(), field_b: ti.template(), out: ti.types.ndarray(ndim=3),
                           serial: ti.template()):
     """out[0, i] = field_a[i] and out[1, i] = field_b[i] for two 3-vector fields of one length, out shape
@@ -48,7 +50,7 @@ def download_vector_pairs(field_a: ti.template(), field_b: ti.template(), out: t
             out[1, i, d] = field_b[i][d]
 
 
-@ti.kernel
+@launch.kernel
 def upload_vector_pairs(values: ti.types.ndarray(ndim=3), out_a: ti.template(), out_b: ti.template(),
                         serial: ti.template()):
     """out_a[i] = values[0, i] and out_b[i] = values[1, i] for two 3-vector fields, values shape (2, n, 3),
@@ -59,7 +61,7 @@ def upload_vector_pairs(values: ti.types.ndarray(ndim=3), out_a: ti.template(), 
         out_b[i] = ti.Vector([values[1, i, 0], values[1, i, 1], values[1, i, 2]])
 
 
-@ti.kernel
+@launch.kernel
 def pack_vectors(source: ti.template(), out: ti.types.ndarray(ndim=1), serial: ti.template()):
     """out[3 i + d] = source[i][d] for a 3-vector field: the flat layout of the SIMD-lane kernels."""
     ti.loop_config(serialize=serial)

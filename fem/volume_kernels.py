@@ -15,6 +15,7 @@ same bits alone or in the arena, on any thread count. The numpy twin is :mod:`fe
 
 import taichi as ti
 
+from . import launch
 from .contact_kernels import KIND_FULL, KIND_NORMAL
 from .solver_kernels import chunk_sum as _chunk_sum
 
@@ -51,7 +52,7 @@ def _body_sum(model: ti.template(), chunk_out: ti.template(), body):
     return s
 
 
-@ti.kernel
+@launch.kernel
 def prepare(model: ti.template(), control: ti.template(), cons: ti.template(), proj: ti.template(),
             x: ti.template(), v: ti.template(), dt: float, recovery_rate: float, correct_volume: ti.i32,
             tolerance: float, floor: float):
@@ -154,7 +155,7 @@ def _spread(model: ti.template(), cons: ti.template(), proj: ti.template(), q: t
         proj.vertex_y[i] = _filtered(proj, cons, i, total) / model.vertex_mass[i]
 
 
-@ti.kernel
+@launch.kernel
 def apply_z(model: ti.template(), cons: ti.template(), proj: ti.template()):
     """az = A z on the active rows of active bodies, and the chunk sums of z . az (into chunk_a)."""
     _spread(model, cons, proj, proj.vertex_z)
@@ -177,7 +178,7 @@ def apply_z(model: ti.template(), cons: ti.template(), proj: ti.template()):
         proj.chunk_a[c] = _chunk_sum(model, proj.vertex_term, c)
 
 
-@ti.kernel
+@launch.kernel
 def iterate(model: ti.template(), proj: ti.template()):
     """One conjugate-residual step per active body, after :func:`apply_z`.
 
@@ -237,7 +238,7 @@ def iterate(model: ti.template(), proj: ti.template()):
             proj.vertex_z[i] = r * proj.vertex_pinv[i]
 
 
-@ti.kernel
+@launch.kernel
 def count_active(model: ti.template(), proj: ti.template()) -> ti.i32:
     active = 0
     ti.loop_config(serialize=model.serial_sums)
@@ -246,7 +247,7 @@ def count_active(model: ti.template(), proj: ti.template()) -> ti.i32:
     return active
 
 
-@ti.kernel
+@launch.kernel
 def finish(model: ti.template(), cons: ti.template(), proj: ti.template(), v: ti.template()):
     """v -= S M^-1 S J^T lam."""
     _spread(model, cons, proj, proj.vertex_lam)
@@ -255,7 +256,7 @@ def finish(model: ti.template(), cons: ti.template(), proj: ti.template(), v: ti
         v[i] -= proj.vertex_y[i]
 
 
-@ti.kernel
+@launch.kernel
 def nodal_volumes(model: ti.template(), control: ti.template(), proj: ti.template(), x: ti.template()):
     """proj.vertex_volume and proj.vertex_rest_volume [m^3] at positions ``x`` (diagnostics)."""
     ti.loop_config(serialize=model.serial_tets)
