@@ -105,6 +105,9 @@ class KeyedTransform:
         self.times = times
         self.translations = translations
         self.quaternions = quats
+        # The keys' matrices, for the poses held before the first key and after the last (a static collider's
+        # every substep: 21 us a pose from its quaternion, measured) and the segments' angular velocities.
+        self._key_rotations = quaternion_to_matrix(quats)
         self._segments = [_relative_axis_angle(quats[i], quats[i + 1]) for i in range(k - 1)]
 
     @classmethod
@@ -133,11 +136,11 @@ class KeyedTransform:
         """(R, c) at time t [s]: rotation (3, 3) and origin [m] (3,)."""
         seg = self._segment(float(t))
         if seg is None:
-            c = self.translations[0 if t < self.times[0] else -1]
-        else:
-            i, s = seg
-            c = (1.0 - s) * self.translations[i] + s * self.translations[i + 1]
-        return quaternion_to_matrix(self.quaternion(t)), np.array(c, np.float64)
+            key = 0 if t < self.times[0] else -1
+            return self._key_rotations[key].copy(), self.translations[key].copy()
+        i, s = seg
+        c = (1.0 - s) * self.translations[i] + s * self.translations[i + 1]
+        return quaternion_to_matrix(self.quaternion(t)), c
 
     def velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(v, omega) at time t [s]: origin velocity [m/s] and world angular velocity [rad/s], each (3,).
@@ -149,7 +152,7 @@ class KeyedTransform:
         i, _ = seg
         dt = self.times[i + 1] - self.times[i]
         axis, angle = self._segments[i]
-        omega = quaternion_to_matrix(self.quaternions[i]) @ axis * (angle / dt)
+        omega = self._key_rotations[i] @ axis * (angle / dt)
         return (self.translations[i + 1] - self.translations[i]) / dt, omega
 
     def point_velocity(self, points, t: float) -> np.ndarray:
