@@ -139,6 +139,19 @@ def test_wrong_scalar_types_are_refused_as_taichi_refuses_them(taichi_f64):
         axpy.taichi_kernel("1.0", x, y, 0, np.ones(n), scale)
 
 
+def test_taichi_calls_only_makes_every_call_taichis_own(taichi_f64):
+    holder = Holder(4)
+    fill(holder, 1.0, True)
+    direct, taichi = fill.direct_calls, fill.taichi_calls
+    with launch.taichi_calls_only():
+        fill(holder, 2.0, False)
+        fill(holder, 2.0, False)
+    np.testing.assert_array_equal(holder.values.to_numpy(), np.full(4, -2.0))
+    assert (fill.direct_calls, fill.taichi_calls) == (direct, taichi + 2)
+    fill(holder, 3.0, True)
+    assert fill.direct_calls == direct + 1
+
+
 def test_a_new_runtime_clears_the_cache(taichi_f64):
     """After fem.backend.reset and init the old entries are gone and the kernel runs on the new runtime."""
     from fem import backend
