@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-peers install clean
+.PHONY: demo test bench bench-peers bench-gpu install clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ bench: $(STAMP)
 	$(PY) bench/preview_render.py
 	@test -f out/demo/shot.h5 || $(MAKE) demo
 	$(PY) bench/output_overhead.py
+	$(PY) bench/launch.py
+
+# Where a CUDA device is present: the same results on CUDA as on the CPU, the gpu tests, the benchmarks on CUDA.
+bench-gpu: $(STAMP)
+	$(PY) bench/gpu.py
 
 # The explicit substep against Newton and Genesis, installed from PyPI into their own venv (the bench extra).
 bench-peers:

@@ -12,7 +12,7 @@ character (the tet edge of every asset's meshing [m]: 0.09 gives about 2,000 tet
 ten times as many), each row a separate process; both report the cost per character-tet and substep.
 
     python bench/crowd_frame.py [--sizes 1 10 100] [--edge-lengths 0.09 0.042] [--frames 2] [--precision f32]
-                                [--threads N] [--keep-cores-awake]
+                                [--threads N] [--keep-cores-awake] [--arch cpu|cuda]
 """
 
 from __future__ import annotations
@@ -55,10 +55,10 @@ def _timed(owner, name: str, totals: dict, key: str) -> None:
 
 
 def measure(count: int, frames: int, precision: str, cache: str, edge_length: float = 0.09,
-            threads: int | None = None) -> dict:
+            threads: int | None = None, arch: str = "cpu") -> dict:
     from fem import backend
 
-    backend.init(arch="cpu", precision=precision, threads=threads)
+    backend.init(arch=arch, precision=precision, threads=threads)
     from crowd.shot import Shot
 
     started = time.perf_counter()
@@ -90,18 +90,19 @@ def main() -> None:
     parser.add_argument("--edge", type=float, default=0.09, help=argparse.SUPPRESS)
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)  # a subprocess per size
     parser.add_argument("--cache", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu", help="Taichi backend")
     parser.add_argument("--threads", type=int, default=None,
                         help="Taichi CPU threads (default: all cores); 1 shows the cost without the worker hand-offs")
     parser.add_argument("--keep-cores-awake", action="store_true",
                         help="run with crowd.awake.keep_cores_awake (idle-priority spinners), as crowd --keep-cores-awake")
     args = parser.parse_args()
     if args.one is not None:
-        print(repr(measure(args.one, args.frames, args.precision, args.cache, args.edge, args.threads)))
+        print(repr(measure(args.one, args.frames, args.precision, args.cache, args.edge, args.threads, args.arch)))
         return
     stages = ["rigid layer", "rest state", "FEM step", "contact", "springs", "output"]
     header = (f"| characters | edge m | tets/character | tets | build s | substeps/frame | s/frame | " + " | ".join(stages)
               + " | µs per tet-substep |")
-    print(f"crowd frame by stage, {args.precision}, {args.threads or 'all'} threads, {args.frames} timed frames after "
+    print(f"crowd frame by stage, {args.arch}, {args.precision}, {args.threads or 'all'} threads, {args.frames} timed frames after "
           f"one warm-up frame; stage columns are % of the frame")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
@@ -114,7 +115,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cache, awake:
         for edge, count in ((e, c) for e in args.edge_lengths for c in args.sizes):
             out = subprocess.run([sys.executable, __file__, "--one", str(count), "--frames", str(args.frames),
-                                  "--precision", args.precision, "--cache", cache, "--edge", str(edge)]
+                                  "--precision", args.precision, "--cache", cache, "--edge", str(edge),
+                                  "--arch", args.arch]
                                  + (["--threads", str(args.threads)] if args.threads else []), cwd=ROOT,
                                  capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
             r = eval(out)  # noqa: S307 - our own subprocess prints a dict literal

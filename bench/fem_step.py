@@ -13,6 +13,7 @@ Green damping k_R = 0.002 s, no gravity, an initial squash plus noise so the SVD
 dt = 0.5 of the CFL limit. Each precision runs in its own process (Taichi's precision is per process).
 
     python bench/fem_step.py [--sizes 10k,100k,1M] [--precisions f32,f64] [--svd lanes,scalar] [--threads N]
+                             [--arch cpu|cuda]
 """
 
 from __future__ import annotations
@@ -60,11 +61,11 @@ def _time(fn, min_seconds, with_cpu=False):
     return float(np.median(times))
 
 
-def _worker(precision, svd, sizes, threads, numpy_max):
+def _worker(precision, svd, sizes, threads, numpy_max, arch="cpu"):
     from fem import backend
 
     # "default": whatever backend.init picks (also runs trees from before the svd option existed).
-    config = backend.init(arch="cpu", precision=precision, threads=threads,
+    config = backend.init(arch=arch, precision=precision, threads=threads,
                           **({} if svd == "default" else {"svd": svd}))
     svd = getattr(config, "svd", "scalar")
     used_threads = threads or os.cpu_count() or 1
@@ -160,6 +161,8 @@ def main():
     parser.add_argument("--svd", default="lanes,scalar",
                         help="3x3 SVDs to run (lanes, scalar, default), each in its own process")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--arch", choices=("cpu", "cuda"), default="cpu",
+                        help="Taichi backend (cuda: use --svd scalar, the only SVD there)")
     parser.add_argument("--numpy-max-tets", type=int, default=1_100_000,
                         help="skip the numpy twin above this many tets")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -170,18 +173,18 @@ def main():
     if unknown:
         parser.error(f"--sizes: unknown {unknown}, expected some of {list(SIZES)}")
     if args.worker:
-        _worker(args.worker, args.worker_svd, sizes, args.threads, args.numpy_max_tets)
+        _worker(args.worker, args.worker_svd, sizes, args.threads, args.numpy_max_tets, args.arch)
         return
     rows = []
     for precision in args.precisions.split(","):
         for svd in args.svd.split(","):
             cmd = [sys.executable, os.path.abspath(__file__), "--worker", precision, "--worker-svd", svd,
-                   "--sizes", ",".join(sizes), "--numpy-max-tets", str(args.numpy_max_tets)]
+                   "--sizes", ",".join(sizes), "--numpy-max-tets", str(args.numpy_max_tets), "--arch", args.arch]
             if args.threads:
                 cmd += ["--threads", str(args.threads)]
             out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
             rows.extend(json.loads(out.strip().splitlines()[-1]))
-    print(f"\nFEM substep, {os.cpu_count()} CPU threads available, {time.strftime('%Y-%m-%d')}")
+    print(f"\nFEM substep, {args.arch}, {os.cpu_count()} CPU threads available, {time.strftime('%Y-%m-%d')}")
     print("cpu-norm: work over this process's CPU seconds per thread (the rate on dedicated cores; it holds up "
           "when other jobs time-slice the machine, and reads high where a thread idles during launches)")
     print("| tets | prec | svd | Taichi ms/substep | Taichi M tet-substeps/s | cpu-norm M tet-substeps/s "
