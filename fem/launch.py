@@ -17,9 +17,9 @@ Taichi's runtime is reset (:func:`fem.backend.reset`).
 Covered: template arguments, scalar ``float`` and integer arguments, C-contiguous numpy arrays for ndarray
 arguments of a scalar or unnamed dtype (keyed by dtype and dimension count, as Taichi compiles them), Taichi
 ndarrays without gradients (keyed by identity), and no return value or one scalar. Not covered (Taichi's call
-every time): other arrays, ndarray arguments of a matrix dtype, matrix and
-struct arguments, other returns, kernels that print, keyword arguments, and autodiff (tapes, forward mode),
-which nothing here uses.
+every time): other arrays, ndarray arguments of a matrix dtype, matrix and struct arguments, template
+arguments that cannot be weakly referenced (tuples: the kernel then always makes Taichi's call), other
+returns, kernels that print, keyword arguments, and autodiff (tapes, forward mode), which nothing here uses.
 
 Written against taichi 1.7.4 (pinned in pyproject.toml); on another version every call is Taichi's own, and
 so with ``CROWDSIM_DIRECT_LAUNCH=0`` in the environment or inside :func:`taichi_calls_only`.
@@ -189,7 +189,8 @@ class CachedKernel:
         for a in objects + [args[p] for _, p in plan[2] if type(args[p]) is not np.ndarray]:
             try:
                 refs.append(weakref.ref(a, forget))
-            except TypeError:  # an object that cannot be weakly referenced: not cached
+            except TypeError:  # e.g. a tuple of fields: Taichi's call from now on, rather than matching twice
+                self._plan = False
                 return
         entry.refs = tuple(refs)
         entries[key] = entry

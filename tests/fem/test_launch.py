@@ -32,6 +32,12 @@ def fill(holder: ti.template(), value: float, flag: ti.template()):
         holder.values[i] = value if ti.static(flag) else -value
 
 
+@launch.kernel
+def add_pair(pair: ti.template(), value: float):
+    for i in range(pair[0].shape[0]):
+        pair[1][i] = pair[0][i] + value
+
+
 @kernel_object
 class Holder:
     def __init__(self, n):
@@ -150,6 +156,17 @@ def test_taichi_calls_only_makes_every_call_taichis_own(taichi_f64):
     assert (fill.direct_calls, fill.taichi_calls) == (direct, taichi + 2)
     fill(holder, 3.0, True)
     assert fill.direct_calls == direct + 1
+
+
+def test_a_tuple_of_fields_always_takes_taichis_call(taichi_f64):
+    """A tuple cannot be weakly referenced, so an entry for it could outlive it: the kernel gives up the
+    direct launch and every call (right) is Taichi's own."""
+    a, b = ti.field(float, 3), ti.field(float, 3)
+    a.from_numpy(np.array([1.0, 2.0, 3.0]))
+    for value in (1.0, 2.0, 3.0):
+        add_pair((a, b), value)
+        np.testing.assert_array_equal(b.to_numpy(), np.array([1.0, 2.0, 3.0]) + value)
+    assert add_pair.direct_calls == 0 and add_pair.taichi_calls == 3 and add_pair._plan is False
 
 
 def test_a_new_runtime_clears_the_cache(taichi_f64):
