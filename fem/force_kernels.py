@@ -342,8 +342,8 @@ def gather_elastic_vertex_forces(model: ti.template(), control: ti.template(), x
                                  tet_u: ti.template(), out: ti.template()):
     """:func:`gather_vertex_forces` for the elastic pass: each vertex's corners of non-lane tets from
     ``tet_force``, then those of lane tets (``model.tet_lanes``, after ``model.vertex_incidence_split``) from
-    the blocked ``lane_force`` of :mod:`fem.lanes` (the corner of lane entry e at e, e + W, e + 2 W for its x,
-    y, z, W = ``model.lane_width``).
+    the slot-major ``lane_force`` of :mod:`fem.lanes` (the corner of lane entry e at e, e + 1, e + 2 for its x,
+    y, z).
     In the same launch, where the arena has Green damping, F = Ds B at ``x`` of its Green-damped tets into
     ``tet_u`` (the frame their damping products read).
 
@@ -367,7 +367,7 @@ def gather_elastic_vertex_forces(model: ti.template(), control: ti.template(), x
             total += tet_force[entry // 4, entry % 4]
         for e in range(split, model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_lane_entries[e]
-            total += ti.Vector([lane_force[entry + ti.static(model.lane_width) * d] for d in ti.static(range(3))])
+            total += ti.Vector([lane_force[entry + d] for d in ti.static(range(3))])
         out[i] = total
 
 

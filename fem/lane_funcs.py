@@ -48,11 +48,11 @@ def stress_corner_forces(p00, p01, p02, p10, p11, p12, p20, p21, p22, b00, b01, 
 
 @ti.func
 def store_block(force: ti.template(), base, out, width: ti.template()):
-    """The 12 corner-force lane values ``out`` of the block from slot ``base`` into the blocked ``force``
-    (:mod:`fem.lanes`): each row one whole vector."""
+    """The 12 corner-force lane values ``out`` of the block from slot ``base`` into ``force``, slot-major
+    (:mod:`fem.lanes`: slot s's 12 values at 12 s, corner-major, xyz)."""
     for r in ti.static(range(12)):
         for l in ti.static(range(width)):
-            force[base * 12 + r * width + l] = out[r][l]
+            force[(base + l) * 12 + r] = out[r][l]
 
 
 @ti.func

@@ -15,8 +15,9 @@ slot or on what shares the arena.
 
 Data, all flat ``ti.ndarray``s. The per-slot arrays with several rows are *blocked* (docs/decisions.md, "lane
 blocks"): the W slots of a block sit together, row by row, so slot s's row r is at
-``(s // W) * rows * W + r * W + s % W`` (:func:`blocked_index`) and a lane kernel loads or stores each row of
-a block as one whole vector (measured: the stable neo-Hookean pass 8.1 -> 6.7 ms at 1M tets, the same bits).
+``(s // W) * rows * W + r * W + s % W`` and a lane kernel loads each row of
+a block as one whole vector (measured, with the forces then stored blocked too: the stable neo-Hookean pass
+8.1 -> 6.7 ms at 1M tets, the same bits).
 
 - on the Model (:class:`ModelLanes`): ``tet_slot`` (tet_count,) int32 the slot of each tet, -1 for tets
   without one;
@@ -24,8 +25,10 @@ a block as one whole vector (measured: the stable neo-Hookean pass 8.1 -> 6.7 ms
   ``parameters`` (padded * 4,), blocked: (mu' [Pa], lam' [Pa], alpha, 0) for stable neo-Hookean slots,
   (mu [Pa], lam [Pa], h, c) for corotated ones, with the hardening strain h and c = (k - 1) / (3 h^2) of the
   spline (kind 0 as h = 1, c = 0), and (0, 0, 1, 0) for padding, so padding computes finite zeros; ``x``
-  (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 12,) [N] corner forces, blocked, rows
-  corner-major, xyz (corner c's component d in row 3 c + d);
+  (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 12,) [N] corner forces, *not*
+  blocked but slot-major, corner-major, xyz (slot s's corner c's component d at 12 s + 3 c + d): the gather
+  of each vertex's corners then reads a corner's three components from one cache line, not three (measured:
+  the gather 4.0-4.2 -> 3.2-3.3 ms at 1M tets, the lane pass's stores no slower, the same bits);
 - on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1, blocked, rows row-major
   [1/m], and ``parameters`` (padded * 4,), blocked: the Model's with the first two times V0' (V0' mu' [Pa m^3],
   ...; the kernels' stresses are linear in them, so V0' need not be read and multiplied apart: measured 6.69
@@ -56,21 +59,10 @@ def host_lane_paths(kind: np.ndarray, needs_svd: np.ndarray, diagonal_damping: n
     return snh, corotated
 
 
-def blocked_index(slot, row, rows: int, width: int):
-    """Where row ``row`` of slot ``slot`` sits in a blocked lane array of ``rows`` rows per slot and ``width``
-    slots per block (module docstring); numpy arrays or ints."""
-    return (slot // width) * rows * width + row * width + slot % width
-
-
 def to_blocked(values: np.ndarray, width: int) -> np.ndarray:
     """(padded, rows) per-slot values, padded a multiple of ``width``, as the flat blocked array (padded * rows,)."""
     padded, rows = values.shape
     return values.reshape(padded // width, width, rows).transpose(0, 2, 1).ravel()
-
-
-def from_blocked(flat: np.ndarray, rows: int, width: int) -> np.ndarray:
-    """The inverse of :func:`to_blocked`: (padded, rows)."""
-    return flat.reshape(-1, rows, width).transpose(0, 2, 1).reshape(-1, rows)
 
 
 class ModelLanes:
@@ -124,12 +116,12 @@ class ModelLanes:
 
     def corner_offset(self, slot: np.ndarray, corner: np.ndarray) -> np.ndarray:
         """Where component x of corner ``corner`` of slot ``slot`` sits in ``force`` (int64 arrays); y and z
-        follow at + width and + 2 width."""
-        return blocked_index(slot, 3 * corner, 12, self.width)
+        follow at + 1 and + 2."""
+        return np.asarray(slot, np.int64) * 12 + 3 * np.asarray(corner, np.int64)
 
     def host_forces(self) -> tuple[np.ndarray, np.ndarray]:
         """(tets, forces): the lane tets (n,) and their corner forces [N] of the last pass, (n, 4, 3) float64."""
-        forces = from_blocked(self.force.to_numpy().astype(np.float64), 12, self.width).reshape(self.padded, 4, 3)
+        forces = self.force.to_numpy().astype(np.float64).reshape(self.padded, 4, 3)
         valid = self.host_slot_tet >= 0
         return self.host_slot_tet[valid], forces[valid]
 

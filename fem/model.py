@@ -230,9 +230,9 @@ class Model:
         self.lanes = (lanes.ModelLanes(self.host_tets, self.host_material_parameters, self.host_material_kind,
                                        snh_lanes, corotated_lanes, v0) if self.host_tet_lanes.any() else None)
         # The lane part of each vertex's list, as where the gather finds the corner's x in the lane buffer (y and
-        # z follow every lane_width entries).
+        # z follow it).
         self.host_incidence_lane_entries = np.zeros(1, np.int32)
-        #: Slots per lane block (1 where there are no lanes): the stride of a corner's components in lane_force.
+        #: Slots per lane block (1 where there are no lanes): the row stride of the blocked lane arrays.
         self.lane_width = self.lanes.width if self.lanes is not None else 1
         if self.lanes is not None:
             slot = self.lanes.host_tet_slot[self.host_incidence_entries // 4]
