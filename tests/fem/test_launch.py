@@ -169,6 +169,58 @@ def test_a_tuple_of_fields_always_takes_taichis_call(taichi_f64):
     assert add_pair.direct_calls == 0 and add_pair.taichi_calls == 3 and add_pair._plan is False
 
 
+def test_a_solver_steps_the_same_bits_either_way(taichi_f64):
+    """Whole substeps (lane and scalar elastic passes, the damping CG, a plane collider with friction, target
+    springs) launched directly and through Taichi's own call end in the same bits, and the direct launch did
+    run."""
+    from collision import ColliderPlane
+    from fem.generators import bcc_tet_mesh, box_tet_mesh
+    from fem.materials import Corotated, StableNeoHookean
+    from fem.model import ModelBuilder
+    from fem.solver import Solver
+
+    def run():
+        builder = ModelBuilder()
+        builder.add_body(box_tet_mesh((3, 2, 2), (0.3, 0.2, 0.2), origin=(0.0, 0.002, 0.0)),
+                         StableNeoHookean(youngs_modulus=1e5, poisson_ratio=0.45, density=900.0), name="a",
+                         damping=0.02)
+        builder.add_body(bcc_tet_mesh((2, 2, 2), 0.1, origin=(0.5, 0.001, 0.0)),
+                         Corotated(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0), name="b",
+                         damping=0.01, damping_model="diagonal")
+        model = builder.finalize()
+        solver = Solver(model)
+        state, control = model.state(), model.control()
+        rng = np.random.default_rng(5)
+        n = model.vertex_count
+        state.set(positions=model.host_rest_positions + 0.003 * rng.standard_normal((n, 3)),
+                  velocities=0.2 * rng.standard_normal((n, 3)) + [0.3, -1.2, 0.0])
+        control.set_targets(positions=model.host_rest_positions, velocities=np.zeros((n, 3)),
+                            stiffness=np.full(n, 50.0), damping=2.0)
+        floor = ColliderPlane(friction=0.6)
+        contacts = 0
+        for _ in range(10):
+            solver.step(state, state, control, 5e-4, colliders=[floor])
+            contacts += solver.contact_count
+        return state.positions(), state.velocities(), contacts
+
+    before = _direct_calls()
+    x_direct, v_direct, contacts = run()
+    assert _direct_calls() > before and contacts > 0
+    with launch.taichi_calls_only():
+        before = _direct_calls()
+        x_taichi, v_taichi, contacts_taichi = run()
+        assert _direct_calls() == before
+    assert contacts == contacts_taichi
+    np.testing.assert_array_equal(x_direct, x_taichi)
+    np.testing.assert_array_equal(v_direct, v_taichi)
+
+
+def _direct_calls() -> int:
+    """Direct launches so far, over every kernel of fem.launch's."""
+    kernels = [k for k in gc.get_objects() if isinstance(k, launch.CachedKernel)]
+    return sum(k.direct_calls for k in kernels)
+
+
 def test_a_new_runtime_clears_the_cache(taichi_f64):
     """After fem.backend.reset and init the old entries are gone and the kernel runs on the new runtime."""
     from fem import backend
