@@ -50,6 +50,7 @@ def main(argv=None) -> int:
 
     backend.init(arch="cpu", precision=args.precision)
     from collision import ColliderPlane
+    from fem import launch
     from fem import solver_kernels as sk
     from fem.generators import box_tet_mesh
     from fem.materials import StableNeoHookean
@@ -88,23 +89,13 @@ def main(argv=None) -> int:
             solver.step(state, state, control, dt, colliders=(plane,))
 
     direct, taichi = _best(steps, 1, args.rounds)
-    launches = _count_launches(lambda: solver.step(state, state, control, dt, colliders=(plane,)))
+    before = sum(launch.call_counts())
+    solver.step(state, state, control, dt, colliders=(plane,))
+    launches = sum(launch.call_counts()) - before
     print(f"| Solver.step, {launches} launches | {taichi / args.steps * 1e3:.3f} ms | "
           f"{direct / args.steps * 1e3:.3f} ms | {taichi / direct:.2f}x |")
     ti.sync()
     return 0
-
-
-def _count_launches(fn) -> int:
-    """How many kernel calls of fem.launch's ``fn`` makes."""
-    import gc
-
-    from fem.launch import CachedKernel
-
-    kernels = [k for k in gc.get_objects() if isinstance(k, CachedKernel)]
-    before = sum(k.direct_calls + k.taichi_calls for k in kernels)
-    fn()
-    return sum(k.direct_calls + k.taichi_calls for k in kernels) - before
 
 
 if __name__ == "__main__":

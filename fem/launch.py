@@ -49,6 +49,16 @@ _PLAIN = (bool, int, float, str)
 _direct = [os.environ.get("CROWDSIM_DIRECT_LAUNCH", "1").strip() != "0"]
 
 
+#: Every kernel made by :func:`kernel` (for :func:`call_counts`).
+_kernels: "weakref.WeakSet[CachedKernel]" = weakref.WeakSet()
+
+
+def call_counts() -> tuple[int, int]:
+    """(direct launches, Taichi's own calls) so far, over every kernel of this module's."""
+    kernels = list(_kernels)
+    return sum(k.direct_calls for k in kernels), sum(k.taichi_calls for k in kernels)
+
+
 @contextlib.contextmanager
 def taichi_calls_only():
     """Within the block every kernel of this module's makes Taichi's own call (benchmarks compare the two)."""
@@ -80,6 +90,7 @@ class CachedKernel:
     def __init__(self, fn):
         self.taichi_kernel = ti.kernel(fn)
         self._primal = self.taichi_kernel._primal
+        self._argument_count = len(self._primal.arguments)
         functools.update_wrapper(self, fn)
         self._runtime = None
         self._entries: dict = {}
@@ -87,6 +98,7 @@ class CachedKernel:
         #: Calls launched directly / through Taichi's call (for tests and benchmarks).
         self.direct_calls = 0
         self.taichi_calls = 0
+        _kernels.add(self)
 
     def __call__(self, *args, **kwargs):
         runtime = impl.pytaichi
@@ -96,7 +108,7 @@ class CachedKernel:
         plan = self._plan
         if plan is None:
             plan = self._plan = self._make_plan()
-        if kwargs or plan is False or not _direct[0] or len(args) != len(self._primal.arguments):
+        if kwargs or plan is False or not _direct[0] or len(args) != self._argument_count:
             return self._taichi_call(args, kwargs)
         slots, scalars, arrays, result = plan
         key = [(type(a), a) if type(a) in _PLAIN else id(a) for a in (args[i] for i in slots)]

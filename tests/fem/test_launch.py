@@ -203,22 +203,16 @@ def test_a_solver_steps_the_same_bits_either_way(taichi_f64):
             contacts += solver.contact_count
         return state.positions(), state.velocities(), contacts
 
-    before = _direct_calls()
+    before = launch.call_counts()[0]
     x_direct, v_direct, contacts = run()
-    assert _direct_calls() > before and contacts > 0
+    assert launch.call_counts()[0] > before and contacts > 0
     with launch.taichi_calls_only():
-        before = _direct_calls()
+        before = launch.call_counts()[0]
         x_taichi, v_taichi, contacts_taichi = run()
-        assert _direct_calls() == before
+        assert launch.call_counts()[0] == before
     assert contacts == contacts_taichi
     np.testing.assert_array_equal(x_direct, x_taichi)
     np.testing.assert_array_equal(v_direct, v_taichi)
-
-
-def _direct_calls() -> int:
-    """Direct launches so far, over every kernel of fem.launch's."""
-    kernels = [k for k in gc.get_objects() if isinstance(k, launch.CachedKernel)]
-    return sum(k.direct_calls for k in kernels)
 
 
 def test_a_new_runtime_clears_the_cache(taichi_f64):
