@@ -342,8 +342,9 @@ def gather_elastic_vertex_forces(model: ti.template(), control: ti.template(), x
                                  tet_u: ti.template(), out: ti.template()):
     """:func:`gather_vertex_forces` for the elastic pass: each vertex's corners of non-lane tets from
     ``tet_force``, then those of lane tets (``model.tet_lanes``, after ``model.vertex_incidence_split``) from
-    the slot-major ``lane_force`` of :mod:`fem.lanes` (the corner of lane entry e at e, e + 1, e + 2 for its x,
-    y, z).
+    the slot-major ``lane_force`` of :mod:`fem.lanes`: first the lane tets' corners 0 (up to
+    ``model.vertex_incidence_lane_split``), each formed from its slot's 9 values from lane entry e on as the
+    lane kernels form it, 0 - (f1 + f2 + f3) per component; then corners 1-3, their x, y, z at e, e + 1, e + 2.
     In the same launch, where the arena has Green damping, F = Ds B at ``x`` of its Green-damped tets into
     ``tet_u`` (the frame their damping products read).
 
@@ -365,7 +366,12 @@ def gather_elastic_vertex_forces(model: ti.template(), control: ti.template(), x
         for e in range(model.vertex_incidence_offsets[i], split):
             entry = model.vertex_incidence_entries[e]
             total += tet_force[entry // 4, entry % 4]
-        for e in range(split, model.vertex_incidence_offsets[i + 1]):
+        lane_split = model.vertex_incidence_lane_split[i]
+        for e in range(split, lane_split):
+            entry = model.vertex_incidence_lane_entries[e]
+            total += ti.Vector([0.0 - (lane_force[entry + d] + lane_force[entry + 3 + d]
+                                       + lane_force[entry + 6 + d]) for d in ti.static(range(3))])
+        for e in range(lane_split, model.vertex_incidence_offsets[i + 1]):
             entry = model.vertex_incidence_lane_entries[e]
             total += ti.Vector([lane_force[entry + d] for d in ti.static(range(3))])
         out[i] = total

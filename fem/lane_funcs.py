@@ -48,11 +48,12 @@ def stress_corner_forces(p00, p01, p02, p10, p11, p12, p20, p21, p22, b00, b01, 
 
 @ti.func
 def store_block(force: ti.template(), base, out, width: ti.template()):
-    """The 12 corner-force lane values ``out`` of the block from slot ``base`` into ``force``, slot-major
-    (:mod:`fem.lanes`: slot s's 12 values at 12 s, corner-major, xyz)."""
-    for r in ti.static(range(12)):
+    """Corners 1-3 of the 12 corner-force lane values ``out`` of the block from slot ``base`` into ``force``,
+    slot-major (:mod:`fem.lanes`: slot s's 9 values at 9 s, corner-major, xyz). Corner 0's force, minus the sum
+    of the other three, is not stored: the gather forms it, with the same operations."""
+    for r in ti.static(range(9)):
         for l in ti.static(range(width)):
-            force[(base + l) * 12 + r] = out[r][l]
+            force[(base + l) * 9 + r] = out[r + 3][l]
 
 
 @ti.func

@@ -25,10 +25,14 @@ a block as one whole vector (measured, with the forces then stored blocked too: 
   ``parameters`` (padded * 4,), blocked: (mu' [Pa], lam' [Pa], alpha, 0) for stable neo-Hookean slots,
   (mu [Pa], lam [Pa], h, c) for corotated ones, with the hardening strain h and c = (k - 1) / (3 h^2) of the
   spline (kind 0 as h = 1, c = 0), and (0, 0, 1, 0) for padding, so padding computes finite zeros; ``x``
-  (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 12,) [N] corner forces, *not*
-  blocked but slot-major, corner-major, xyz (slot s's corner c's component d at 12 s + 3 c + d): the gather
-  of each vertex's corners then reads a corner's three components from one cache line, not three (measured:
-  the gather 4.0-4.2 -> 3.2-3.3 ms at 1M tets, the lane pass's stores no slower, the same bits);
+  (vertex_count * 3,) [m] positions packed per pass; ``force`` (padded * 9,) [N] the corner forces of
+  corners 1-3, *not* blocked but slot-major, corner-major, xyz (slot s's corner c's component d at
+  9 s + 3 (c - 1) + d): the gather of each vertex's corners then reads a corner's three components from one
+  cache line, not three (measured: the gather 4.0-4.2 -> 3.2-3.3 ms at 1M tets, the lane pass's stores no
+  slower, the same bits). Corner 0's force is minus the sum of the other three, so it is not stored: the
+  gather forms it from the slot's 9 values with the lane kernels' own operations, 0 - (f1 + f2 + f3) per
+  component, hence the same bits, and a quarter fewer bytes are written and read back
+  (docs/decisions.md, "corner 0 formed in the gather");
 - on the Control (:class:`ControlLanes`): ``shape`` (padded * 9,) B = Dm^-1 Fp^-1, blocked, rows row-major
   [1/m], and ``parameters`` (padded * 4,), blocked: the Model's with the first two times V0' (V0' mu' [Pa m^3],
   ...; the kernels' stresses are linear in them, so V0' need not be read and multiplied apart: measured 6.69
@@ -111,17 +115,23 @@ class ModelLanes:
         self.parameters = ti.ndarray(backend.real, self.padded * 4)
         self.parameters.from_numpy(backend.to_real(to_blocked(parameters, self.width)))
         self.x = ti.ndarray(backend.real, vertex_count * 3)
-        self.force = ti.ndarray(backend.real, self.padded * 12)
+        self.force = ti.ndarray(backend.real, self.padded * 9)
         self.force.fill(0.0)
 
     def corner_offset(self, slot: np.ndarray, corner: np.ndarray) -> np.ndarray:
-        """Where component x of corner ``corner`` of slot ``slot`` sits in ``force`` (int64 arrays); y and z
-        follow at + 1 and + 2."""
-        return np.asarray(slot, np.int64) * 12 + 3 * np.asarray(corner, np.int64)
+        """Where the gather reads corner ``corner`` of slot ``slot`` in ``force`` (int64 arrays): corners 1-3
+        at their x component (y and z follow at + 1 and + 2), corner 0 at the slot's first value (the gather
+        forms it from the slot's 9)."""
+        slot, corner = np.asarray(slot, np.int64), np.asarray(corner, np.int64)
+        return slot * 9 + 3 * np.maximum(corner - 1, 0)
 
     def host_forces(self) -> tuple[np.ndarray, np.ndarray]:
-        """(tets, forces): the lane tets (n,) and their corner forces [N] of the last pass, (n, 4, 3) float64."""
-        forces = self.force.to_numpy().astype(np.float64).reshape(self.padded, 4, 3)
+        """(tets, forces): the lane tets (n,) and their corner forces [N] of the last pass, (n, 4, 3) float64,
+        corner 0 formed as the gather forms it (in the kernel precision)."""
+        stored = self.force.to_numpy().reshape(self.padded, 3, 3)
+        forces = np.empty((self.padded, 4, 3), np.float64)
+        forces[:, 1:] = stored
+        forces[:, 0] = 0.0 - ((stored[:, 0] + stored[:, 1]) + stored[:, 2])
         valid = self.host_slot_tet >= 0
         return self.host_slot_tet[valid], forces[valid]
 

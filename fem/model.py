@@ -217,15 +217,21 @@ class Model:
             entries.append(ent.astype(np.int64) + 4 * row.tet_start)
         self.host_incidence_offsets = np.append(np.concatenate(offsets), 4 * t0).astype(np.int32)
         self.host_incidence_entries = np.concatenate(entries).astype(np.int32)
-        # Each vertex's entries of non-lane tets first, then those of lane tets (each part in incidence order), so
-        # the elastic gather reads the two force buffers in two plain loops: a per-entry branch between them
-        # took 7.2 against 3.0 ms at 1M tets. Lanes are a property of a body's own tets, so the order, and
-        # the bits, are the same whatever shares the arena.
+        # Each vertex's entries of non-lane tets first, then those of lane tets at their corner 0, then those of
+        # lane tets at corners 1-3 (each part in incidence order), so the elastic gather reads the two force
+        # buffers, and forms the lanes' corner 0 (fem.lanes), in three plain loops: a per-entry branch between
+        # the buffers took 7.2 against 3.0 ms at 1M tets. Lanes are a property of a body's own tets, so the
+        # order, and the bits, are the same whatever shares the arena.
         entry_vertex = np.repeat(np.arange(v0), np.diff(self.host_incidence_offsets))
         entry_lanes = self.host_tet_lanes[self.host_incidence_entries // 4]
-        self.host_incidence_entries = self.host_incidence_entries[np.lexsort((entry_lanes, entry_vertex))]
-        self.host_incidence_split = (self.host_incidence_offsets[:-1]
-                                     + np.bincount(entry_vertex[~entry_lanes], minlength=v0)).astype(np.int32)
+        entry_part = np.where(entry_lanes, np.where(self.host_incidence_entries % 4 == 0, 1, 2), 0)
+        order = np.lexsort((entry_part, entry_vertex))  # stable: incidence order within each part
+        self.host_incidence_entries = self.host_incidence_entries[order]
+        part_counts = [np.bincount(entry_vertex[entry_part == k], minlength=v0) for k in (0, 1)]
+        self.host_incidence_split = (self.host_incidence_offsets[:-1] + part_counts[0]).astype(np.int32)
+        #: Per vertex, where its lane entries at corners 1-3 start (V,) int32: [split, lane_split) are lane
+        #: corners 0, formed in the gather.
+        self.host_incidence_lane_split = (self.host_incidence_split + part_counts[1]).astype(np.int32)
         #: The lane arrays (:class:`fem.lanes.ModelLanes`), or None where no tet takes the lanes.
         self.lanes = (lanes.ModelLanes(self.host_tets, self.host_material_parameters, self.host_material_kind,
                                        snh_lanes, corotated_lanes, v0) if self.host_tet_lanes.any() else None)
@@ -260,6 +266,7 @@ class Model:
         self.vertex_incidence_offsets = ti.field(ti.i32, V + 1)
         self.vertex_incidence_entries = ti.field(ti.i32, 4 * T)
         self.vertex_incidence_split = ti.field(ti.i32, V)
+        self.vertex_incidence_lane_split = ti.field(ti.i32, V)
         self.vertex_incidence_lane_entries = ti.field(ti.i32, len(self.host_incidence_lane_entries))
         self.tet_indices = ti.Vector.field(4, ti.i32, T)
         self.tet_body = ti.field(ti.i32, T)
@@ -286,6 +293,7 @@ class Model:
         self.vertex_incidence_offsets.from_numpy(self.host_incidence_offsets)
         self.vertex_incidence_entries.from_numpy(self.host_incidence_entries)
         self.vertex_incidence_split.from_numpy(self.host_incidence_split)
+        self.vertex_incidence_lane_split.from_numpy(self.host_incidence_lane_split)
         self.vertex_incidence_lane_entries.from_numpy(self.host_incidence_lane_entries)
         self.tet_indices.from_numpy(self.host_tets)
         self.tet_body.from_numpy(self.host_tet_body)
