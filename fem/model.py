@@ -235,8 +235,8 @@ class Model:
         #: The lane arrays (:class:`fem.lanes.ModelLanes`), or None where no tet takes the lanes.
         self.lanes = (lanes.ModelLanes(self.host_tets, self.host_material_parameters, self.host_material_kind,
                                        snh_lanes, corotated_lanes, v0) if self.host_tet_lanes.any() else None)
-        # The lane part of each vertex's list, as where the gather finds the corner's x in the lane buffer (y and
-        # z follow it).
+        # The lane part of each vertex's list, as where the gather finds the corner in the lane buffer: a corner
+        # 1-3's x (y and z follow it), a corner 0's slot (whose 9 values the gather sums).
         self.host_incidence_lane_entries = np.zeros(1, np.int32)
         #: Slots per lane block (1 where there are no lanes): the row stride of the blocked lane arrays.
         self.lane_width = self.lanes.width if self.lanes is not None else 1
