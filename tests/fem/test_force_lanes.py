@@ -8,7 +8,8 @@ corotated and spline-hardening corotated (lanes), stable neo-Hookean and corotat
 frame, so the scratch SVD passes), the extrapolated neo-Hookean (the scalar invariant pass), deformed at
 random with some tets inverted, with tet counts that are not whole lane blocks. Checked: which tets take the
 lanes, corner forces against the oracle, the vertex forces as the sum of the corner forces, zero net force
-and torque per tet, and the same bits for a body alone and in the arena.
+and torque per tet, and the same bits for a body alone and in the arena; each vertex's incidence entries in the parts the elastic
+gather reads.
 """
 
 import os
@@ -126,6 +127,32 @@ def test_lanes_take_the_tets_they_serve(taichi_f64):
 
 def test_corner_and_vertex_forces_match_the_oracle_f64(taichi_f64):
     _check(*_results(), "f64")
+
+
+def test_each_vertex_lists_its_corners_in_the_gathers_parts(taichi_f64):
+    """Each vertex's incidence entries, against the meshes' own incidence lists: exactly its corners, in three
+    parts (non-lane tets, lane tets at their corner 0, lane tets at corners 1-3), each in the mesh's order, and
+    each lane entry where the gather reads it in the 9-value lane buffer (fem.lanes): a corner 1-3 at its x
+    component, a corner 0 at its slot's first value."""
+    model, *_ = _arena()
+    lanes, offsets = model.lanes, model.host_incidence_offsets
+    assert model.host_tet_lanes.any() and not model.host_tet_lanes.all()
+    for body, (_, mesh, *_) in zip(model.bodies, _bodies()):
+        mesh_offsets, mesh_entries = mesh.vertex_tet_incidence
+        for v in range(body.vertex_count):
+            i = body.vertex_start + v
+            mine = mesh_entries[mesh_offsets[v]:mesh_offsets[v + 1]] + 4 * body.tet_start
+            lane = model.host_tet_lanes[mine // 4]
+            parts = (mine[~lane], mine[lane & (mine % 4 == 0)], mine[lane & (mine % 4 != 0)])
+            bounds = (offsets[i], model.host_incidence_split[i], model.host_incidence_lane_split[i],
+                      offsets[i + 1])
+            for part, start, end in zip(parts, bounds[:-1], bounds[1:]):
+                assert np.array_equal(model.host_incidence_entries[start:end], part), (body.name, v)
+            at = model.host_incidence_lane_entries[bounds[1]:bounds[3]]
+            slot = lanes.host_tet_slot[np.concatenate(parts[1:]) // 4]
+            corner = np.concatenate(parts[1:]) % 4
+            assert (slot >= 0).all()
+            assert np.array_equal(at, np.where(corner == 0, 9 * slot, 9 * slot + 3 * (corner - 1)))
 
 
 #: Bodies compared alone and in the arena: one on each lane kernel, and one beside them (whose arena alone
