@@ -8,8 +8,8 @@ corotated and spline-hardening corotated (lanes), stable neo-Hookean and corotat
 frame, so the scratch SVD passes), the extrapolated neo-Hookean (the scalar invariant pass), deformed at
 random with some tets inverted, with tet counts that are not whole lane blocks. Checked: which tets take the
 lanes, corner forces against the oracle, the vertex forces as the sum of the corner forces, zero net force
-and torque per tet, and the same bits for a body alone and in the arena; each vertex's incidence entries in the parts the elastic
-gather reads.
+and torque per tet, the same bits for a body alone and in the arena, and each vertex's incidence entries in
+the parts the elastic gather reads.
 """
 
 import os
