@@ -5,7 +5,11 @@ contact between characters. The shot is built (meshing and cycle extension cache
 timed as "build"), one frame is run to warm up, then ``--frames`` frames are timed, stage by stage:
 cycle sampling and the rigid layer, the rest state, the FEM step (elasticity, damping CG, colliders),
 contact between characters, the target springs and uploads, and the output (surfaces and deviations).
-Prints one table; the cost per character-tet and substep should stay flat as the crowd grows.
+Prints one table; the cost per character-tet and substep should stay flat as the crowd grows. Since the
+damping CG's iterations per substep differ between characters (and so between crowds of different draws),
+the table also gives the CG iterations per substep (position and velocity solves, each the max over the
+arena's bodies, as ``Solver.last_cg_iterations``) and the FEM step's cost per tet and CG iteration, the
+cost the arena's size alone changes.
 
 Cost growth (issue 10): ``--sizes`` grows the characters per shot; ``--edge-lengths`` grows the tets per
 character (the tet edge of every asset's meshing [m]: 0.09 gives about 2,000 tets per character, 0.042 about
@@ -73,11 +77,19 @@ def measure(count: int, frames: int, precision: str, cache: str, edge_length: fl
     _timed(shot, "_emit", totals, "output")
     if shot.contact is not None:
         _timed(shot.contact, "resolve", totals, "contact")
+    iterations = [0]
+    step = shot.solver.step
+
+    def counted(*args, **kwargs):
+        step(*args, **kwargs)
+        iterations[0] += sum(shot.solver.last_cg_iterations)
+
+    shot.solver.step = counted
     started = time.perf_counter()
     summary = shot.run(frame_end=1 + frames)
     total = time.perf_counter() - started
     return {"count": count, "edge": edge_length, "tets": shot.model.tet_count, "build": build, "frames": frames,
-            "substeps": summary["substeps"], "total": total, **totals}
+            "substeps": summary["substeps"], "total": total, "cg iterations": iterations[0], **totals}
 
 
 def main() -> None:
@@ -101,7 +113,7 @@ def main() -> None:
         return
     stages = ["rigid layer", "rest state", "FEM step", "contact", "springs", "output"]
     header = (f"| characters | edge m | tets/character | tets | build s | substeps/frame | s/frame | " + " | ".join(stages)
-              + " | µs per tet-substep |")
+              + " | µs per tet-substep | CG iterations/substep | FEM ns per tet and CG iteration |")
     print(f"crowd frame by stage, {args.arch}, {args.precision}, {args.threads or 'all'} threads, {args.frames} timed frames after "
           f"one warm-up frame; stage columns are % of the frame")
     print(header)
@@ -124,7 +136,8 @@ def main() -> None:
             substeps = r["substeps"] / r["frames"]
             shares = " | ".join(f"{100 * r.get(s, 0.0) / r['total']:.0f}" for s in stages)
             print(f"| {r['count']} | {r['edge']:g} | {r['tets'] // r['count']:,} | {r['tets']:,} | {r['build']:.1f} | {substeps:.0f} | {per_frame:.2f} | {shares} | "
-                  f"{1e6 * r['total'] / (r['substeps'] * r['tets']):.2f} |")
+                  f"{1e6 * r['total'] / (r['substeps'] * r['tets']):.2f} | {r['cg iterations'] / r['substeps']:.1f} | "
+                  f"{1e9 * r['FEM step'] / (max(r['cg iterations'], 1) * r['tets']):.1f} |")
 
 
 if __name__ == "__main__":
