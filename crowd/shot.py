@@ -504,14 +504,18 @@ class Shot:
 
     def _checkpoint(self, index: int, state, control, stats) -> dict:
         """Everything the frame loop carries from one frame to the next, after frame ``index``: the tet
-        state (in the kernel precision, so restoring is exact), the weak drive's body accelerations, the
-        placement rotations, the time of the rest state in the control, the step count and the summary's
-        running numbers."""
+        state and the damping solves' warm starts (:meth:`fem.solver.Solver.damping_shares`; both in the
+        kernel precision, so restoring is exact), the weak drive's body accelerations, the placement
+        rotations, the time of the rest state in the control, the step count and the summary's running
+        numbers."""
         rotations = np.full((len(self.instances), 3, 3), np.nan)
         for n, i in enumerate(self.instances):
             if i.placement_rotation is not None:
                 rotations[n] = i.placement_rotation
+        shares = self.solver._cg
         checkpoint = {"index": index, "x": state.x.to_numpy(), "v": state.v.to_numpy(),
+                      "share_position": shares.share_position.to_numpy(),
+                      "share_velocity": shares.share_velocity.to_numpy(),
                       "body_acceleration": control.body_acceleration.to_numpy(), "placement_rotation": rotations,
                       "rest_time": float(stats["rest_time"]), "step_count": int(self.solver.step_count),
                       "substeps": int(stats["substeps"]), "contacts": int(stats["contacts"]),
@@ -527,15 +531,17 @@ class Shot:
             return None
         V, B = self.all_instances[-1].vertex_slice.stop, len(self.all_instances)
         whole = dict(checkpoint)
-        for key, shape in (("x", (V, 3)), ("v", (V, 3))):
-            whole[key] = np.zeros(shape, dtype=checkpoint[key].dtype)
+        per_vertex = ("x", "v", "share_position", "share_velocity")
+        for key in per_vertex:
+            whole[key] = np.zeros((V, 3), dtype=checkpoint[key].dtype)
         for key, shape in (("body_acceleration", (B, 3)), ("placement_rotation", (B, 3, 3)),
                            ("deviation", (B,)), ("start_centroids", (B, 3))):
             whole[key] = np.zeros(shape, dtype=checkpoint[key].dtype)
         for rank, part in enumerate(gathered):
             owned = np.flatnonzero(self.owner == rank)
             for local, glob in self._global_layout(rank):
-                whole["x"][glob], whole["v"][glob] = part["x"][local], part["v"][local]
+                for key in per_vertex:
+                    whole[key][glob] = part[key][local]
             for key in ("body_acceleration", "placement_rotation", "deviation", "start_centroids"):
                 whole[key][owned] = part[key]
         return whole
@@ -551,16 +557,25 @@ class Shot:
         if x.shape != (whole, 3) or v.shape != x.shape:
             raise ValueError(f"resume: checkpoint state has shape {x.shape}, the shot has "
                              f"({whole}, 3): the scene's characters changed")
+        # Checkpoints written before the solves were warm-started have no shares: the run resumes with cold
+        # solves, to the same tolerance, but not to the uninterrupted run's bits.
+        shares = [np.asarray(checkpoint[key]) if key in checkpoint else np.zeros_like(x)
+                  for key in ("share_position", "share_velocity")]
+        if any(share.shape != x.shape for share in shares):
+            raise ValueError(f"resume: checkpoint damping shares have shapes {[a.shape for a in shares]}, "
+                             f"expected {x.shape} like its state")
         if self.ranks.size > 1:  # the single-process checkpoint: this rank's characters' parts of it
             layout = self._global_layout(self.ranks.rank)
             x = np.concatenate([x[glob] for _, glob in layout])
             v = np.concatenate([v[glob] for _, glob in layout])
+            shares = [np.concatenate([share[glob] for _, glob in layout]) for share in shares]
             owned = [i.index for i in self.instances]
             checkpoint = {**checkpoint, **{key: np.asarray(checkpoint[key])[owned] for key in
                                            ("body_acceleration", "placement_rotation", "deviation",
                                             "start_centroids")}}
         state.x.from_numpy(x.astype(state.x.to_numpy().dtype))
         state.v.from_numpy(v.astype(state.v.to_numpy().dtype))
+        self.solver.set_damping_shares(state, np.stack(shares))
         acc = np.asarray(checkpoint["body_acceleration"])
         control.body_acceleration.from_numpy(acc.astype(control.body_acceleration.to_numpy().dtype))
         for i, rotation in zip(self.instances, np.asarray(checkpoint["placement_rotation"])):

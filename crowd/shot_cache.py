@@ -16,7 +16,9 @@ Layout (``docs/scenes.md``), format ``crowdsim.shot``, version 1:
   ``config_hash``, ``started`` (UTC, ISO 8601), ``scene`` (its resolved scene)); take 1 is the first run, each
   ``crowd run --from-frame`` adds one; the root ``scene`` and ``config_hash`` are the latest take's;
 - ``checkpoints/<index>`` (index: 0-based frame, 6 digits) every ``checkpoint_every`` frames: the whole
-  simulation state after that frame (``x``, ``v`` in the kernel precision, ``body_acceleration``,
+  simulation state after that frame (``x``, ``v`` and the damping solves' warm starts ``share_position``,
+  ``share_velocity`` (vertex_count, 3) in the kernel precision (caches from before the warm starts lack
+  them; such a checkpoint resumes cold), ``body_acceleration``,
   ``placement_rotation`` (characters, 3, 3), NaN where none, ``deviation``, ``start_centroids``; attributes
   ``index``, ``rest_time``, ``step_count``, ``substeps``, ``contacts``, ``max_depth``, ``max_kinetic``,
   ``energy_start`` (JSON)), written after the frame's data, so ``crowd run --resume`` continues from it;
@@ -40,6 +42,8 @@ FORMAT_VERSION = 2
 FRAME_FIELDS = (("substeps", np.int32), ("contacts", np.int32), ("kinetic_energy", np.float64),
                 ("elastic_energy", np.float64), ("seconds", np.float64), ("take", np.int32))
 CHECKPOINT_ARRAYS = ("x", "v", "body_acceleration", "placement_rotation", "deviation", "start_centroids")
+#: Arrays a checkpoint has from the damping solves' warm starts on (read where present).
+CHECKPOINT_OPTIONAL_ARRAYS = ("share_position", "share_velocity")
 CHECKPOINT_ATTRS = ("index", "rest_time", "step_count", "substeps", "contacts", "max_depth", "max_kinetic")
 
 
@@ -149,7 +153,7 @@ class ShotCacheWriter(StreamingCache):
             if stale in group:
                 del group[stale]
         g = group.create_group(tmp)
-        for key in CHECKPOINT_ARRAYS:
+        for key in CHECKPOINT_ARRAYS + CHECKPOINT_OPTIONAL_ARRAYS:
             g.create_dataset(key, data=np.asarray(checkpoint[key]))
         for key in CHECKPOINT_ATTRS:
             g.attrs[key] = checkpoint[key]
@@ -180,6 +184,7 @@ def read_checkpoint(path, *, before: int | None = None) -> dict | None:
             return None
         g = group[names[-1]]
         checkpoint = {key: g[key][()] for key in CHECKPOINT_ARRAYS}
+        checkpoint.update({key: g[key][()] for key in CHECKPOINT_OPTIONAL_ARRAYS if key in g})
         checkpoint.update({key: g.attrs[key] for key in CHECKPOINT_ATTRS})
         checkpoint["energy_start"] = json.loads(g.attrs["energy_start"])
         return checkpoint

@@ -10,6 +10,7 @@ Units: SI throughout (m, s, kg, Pa).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -340,16 +341,24 @@ class Model:
         return Control(self)
 
 
+#: The source of State versions (:class:`State`), unique in the process.
+_STATE_VERSIONS = itertools.count(1)
+
+
 @backend.kernel_object
 class State:
     """Positions ``x`` [m] and velocities ``v`` [m/s] of every arena vertex, shape (vertex_count, 3).
 
     serial: copy to and from numpy on the calling thread (its Model's ``serial_vertices``; the same values).
+    ``version`` is new, unique across States, at creation and at each overwrite through :meth:`set` and
+    :meth:`copy_from` (a :class:`fem.solver.Solver` warm-starts its damping solves only from the State its
+    last step ended in, unchanged since).
     """
 
     def __init__(self, vertex_count: int, *, serial: bool = False):
         self.vertex_count = vertex_count
         self.serial = bool(serial)
+        self.version = next(_STATE_VERSIONS)
         self.x = ti.Vector.field(3, float, vertex_count)
         self.v = ti.Vector.field(3, float, vertex_count)
 
@@ -381,9 +390,11 @@ class State:
                 raise ValueError(f"State.set: {label}: expected finite values of shape "
                                  f"({self.vertex_count}, 3), got shape {value.shape}")
             tk.upload_vectors(backend.to_real(value), field, self.serial)
+            self.version = next(_STATE_VERSIONS)
 
     def copy_from(self, other: "State") -> None:
         tk.copy_vector_pairs(other.x, other.v, self.x, self.v, self.serial)
+        self.version = next(_STATE_VERSIONS)
 
 
 @backend.kernel_object

@@ -80,7 +80,9 @@ class DampingScratch:
     mass ``body_center`` [m], the inverse inertia tensor about it ``body_inertia_inverse`` [1/(kg m^2)],
     the residual's rigid-mode components ``body_rigid_residual`` (6,) and the rigid motion
     ``body_rigid_motion`` (6,) of the last preconditioner application, and ``body_gram`` (12,), the sums
-    over the body of the inertia tensor's 6 entries and of T^T r at the start of a solve.
+    over the body of the inertia tensor's 6 entries and of T^T M s at the start of a solve. ``share_position``,
+    ``share_velocity`` (vertex_count, 3) [m/s]: the damping's share w - M^-1 rhs of the last substep's first
+    position solve and of its velocity solve, their warm starts (zero: a cold start).
     """
 
     def __init__(self, vertex_count: int, tet_count: int, body_count: int, chunk_count: int):
@@ -104,6 +106,8 @@ class DampingScratch:
         self.body_inertia_inverse = ti.Matrix.field(3, 3, float, B)
         self.body_rigid_residual = ti.Vector.field(6, float, B)
         self.body_rigid_motion = ti.Vector.field(6, float, B)
+        self.share_position = ti.Vector.field(3, float, V)
+        self.share_velocity = ti.Vector.field(3, float, V)
 
 
 class Solver:
@@ -162,6 +166,9 @@ class Solver:
         #: where the Model's loops are "auto" and not all serial).
         self.step_loops = StepLoops(model)
         self._serial_step = bool(self.step_loops.next_serial())
+        #: (id, version) of the State the last step ended in: the damping shares warm-start a step only from
+        #: it (:meth:`damping_shares`).
+        self._warm_state = None
 
     # -- public API ---------------------------------------------------------------------------------------
 
@@ -183,6 +190,8 @@ class Solver:
         loops = self.step_loops
         self._serial_step = loops.next_serial()
         started = time.perf_counter()
+        if self._warm_state != (id(state_in), state_in.version):
+            self.reset_damping_shares()  # another trajectory: cold starts
         # The step's kernels run over the Model, or over its all-serial view where this step runs serially.
         m = loops.serial_model if self._serial_step else self.model
         ck.load_pins(m, control, cons)
@@ -190,11 +199,13 @@ class Solver:
         # constraints, then friction (fem-anchors 2.1 step 4).
         self._elastic(control, state_in.x, m)
         sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
-        # Initial guess: the explicit kick M^-1 rhs (half_step_rhs leaves it in w). Its residual h D M^-1 rhs
-        # is the damping's alone: no net force or torque, and the preconditioner (fem.preconditioner) keeps it
-        # so, so momentum and angular momentum are exact however early CG stops; and what CG leaves unresolved
-        # is a share of the damping only, not of the elastic and gravity kick (a free fall is exact).
-        it_pos = self._solve_damping(control, self._w, h)
+        # Initial guess: the explicit kick M^-1 rhs (half_step_rhs leaves it in w) plus the damping's share of
+        # the last substep's position solve, less its rigid motion. The kick's residual h D M^-1 rhs is the
+        # damping's alone: no net force or torque, and the preconditioner (fem.preconditioner) keeps it so, so
+        # momentum and angular momentum are exact however early CG stops; and what CG leaves unresolved is a
+        # share of the damping only, not of the elastic and gravity kick (a free fall is exact). The share
+        # without its rigid motion keeps all of that and starts nearer the solution.
+        it_pos = self._solve_damping(control, self._w, h, self._cg.share_position)
         contacts = 0
         for collider in colliders:
             collider.detect(m, cons, state_in.x, self._w, dt)
@@ -215,11 +226,12 @@ class Solver:
         # trapezoidal (the D (v^n - v^{n+1/2}) term of the right-hand side).
         x1 = self._x_new
         self._elastic(control, x1, m)
-        # Initial guess: the explicit kick M^-1 rhs, as for the position solve (both in one launch).
+        # Initial guess: the explicit kick M^-1 rhs (both in one launch) and the last velocity solve's share, as
+        # for the position solve.
         sk.velocity_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
         if in_contact:
             ck.velocity_constraints(m, control, cons)
-        it_vel = self._solve_damping(control, self._w, h)
+        it_vel = self._solve_damping(control, self._w, h, self._cg.share_velocity)
         if in_contact:
             sk.velocity_friction(m, control, cons, self._cg, h)
         if self.volume is not None:
@@ -230,11 +242,40 @@ class Solver:
                              bool(targets and control.has_targets), self._vertex_term, self._chunk_flag)
         self.contact_count = int(contacts)
         self.step_count += 1
+        self._warm_state = (id(state_out), state_out.version)
         self.last_cg_iterations = (it_pos, it_vel)
         if loops.measured:
             loops.record(self._serial_step, time.perf_counter() - started, it_pos + it_vel)
         if bad:
             self._raise_non_finite()
+
+    def damping_shares(self) -> np.ndarray:
+        """The warm starts of the next step's damping solves [m/s], shape (2, vertex_count, 3) float64: the
+        damping's share w - M^-1 rhs of the last step's first position solve and of its velocity solve (zero
+        after :meth:`reset_damping_shares`). A step from the State the last one ended in starts its solves
+        from the explicit kick plus these (less their rigid motion); from any other State, or one set since,
+        cold. They are part of what a re-sim must restore to repeat a run's bits
+        (:meth:`set_damping_shares`)."""
+        cg = self._cg
+        return np.stack([cg.share_position.to_numpy(), cg.share_velocity.to_numpy()]).astype(np.float64)
+
+    def set_damping_shares(self, state: State, shares: np.ndarray) -> None:
+        """Restore :meth:`damping_shares` ``shares`` (2, vertex_count, 3) for a step from ``state``, as it is
+        now (a checkpoint's state, restored first)."""
+        shares = np.asarray(shares, dtype=np.float64)
+        V = self.model.vertex_count
+        if shares.shape != (2, V, 3) or not np.isfinite(shares).all():
+            raise ValueError(f"Solver.set_damping_shares: expected finite values of shape (2, {V}, 3), got "
+                             f"shape {shares.shape}")
+        self._cg.share_position.from_numpy(backend.to_real(shares[0]))
+        self._cg.share_velocity.from_numpy(backend.to_real(shares[1]))
+        self._warm_state = (id(state), state.version)
+
+    def reset_damping_shares(self) -> None:
+        """Cold starts for the next step's damping solves (the explicit kick alone)."""
+        self._cg.share_position.fill(0.0)
+        self._cg.share_velocity.fill(0.0)
+        self._warm_state = None
 
     def apply_targets(self, state: State, control: Control, dt: float) -> None:
         """The target-spring pass of a substep of ``dt`` [s] on ``state`` in place (backward Euler per vertex,
@@ -334,24 +375,32 @@ class Solver:
         self._x_elastic = x  # the damping solves linearise here (their frames, the preconditioner's modes)
         fk.elastic_vertex_forces(model, control, x, self._tet_u, self._tet_v, self._tet_force, self._force)
 
-    def _solve_damping(self, control: Control, guess, h: float) -> int:
+    def _solve_damping(self, control: Control, guess, h: float, share=None) -> int:
         """Solve (M - h D(x)) w = rhs into self._w under the current constraints, per body, at the positions x
-        of the last elastic pass (whose damping frames the products read); returns the iteration count. Runs
-        as this step's ``_serial_step`` says (:attr:`step_loops`)."""
+        of the last elastic pass (whose damping frames the products read); returns the iteration count. With
+        ``share`` (a substep's first position or velocity solve), ``guess`` is the explicit kick and the solve
+        starts warm from the share, then keeps its own share there (:func:`fem.solver_kernels._cg_start`);
+        without, from ``guess``. Runs as this step's ``_serial_step`` says (:attr:`step_loops`)."""
         cons, cg, x = self._constraints, self._cg, self._x_elastic
+        warm = share is not None
+        share = cg.share_position if share is None else share
         if self._serial_step:
             # The whole solve is one launch, every loop on the calling thread (where its iterations cost less
             # than a launch and the hand-offs to the worker threads would).
             return int(sk.cg_solve(self.step_loops.serial_model, control, cons, guess, x, cg, h,
-                                   self.cg_tolerance, self._cg_floor, self.cg_max_iterations))
-        return self._solve_per_iteration(control, guess, h)
+                                   self.cg_tolerance, self._cg_floor, self.cg_max_iterations, share, warm))
+        return self._solve_per_iteration(control, guess, h, share, warm)
 
-    def _solve_per_iteration(self, control: Control, guess, h: float) -> int:
+    def _solve_per_iteration(self, control: Control, guess, h: float, share, warm: bool) -> int:
         """:meth:`_solve_damping` with the Model's loops, a launch per CG iteration."""
         m, cons, cg, x = self.model, self._constraints, self._cg, self._x_elastic
-        if sk.cg_begin(m, control, cons, guess, x, cg, h, self.cg_tolerance, self._cg_floor) == 0:
-            return 0
-        for iteration in range(1, self.cg_max_iterations + 1):
-            if sk.cg_iteration(m, control, cons, x, cg, h) == 0:
-                return iteration
-        return self.cg_max_iterations
+        iterations = 0
+        if sk.cg_begin(m, control, cons, guess, x, cg, h, self.cg_tolerance, self._cg_floor, share, warm) != 0:
+            iterations = self.cg_max_iterations
+            for iteration in range(1, self.cg_max_iterations + 1):
+                if sk.cg_iteration(m, control, cons, x, cg, h) == 0:
+                    iterations = iteration
+                    break
+        if warm:
+            sk.keep_share(m, cg, share)
+        return iterations

@@ -19,14 +19,20 @@ from . import preconditioner as pc
 from .force_kernels import damping_corner_forces, damping_pass
 
 @ti.func
-def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(), h,
-                  i, filtered: ti.template()):
-    """(M p - h D p)_i with D p gathered from ``tet_force``; filtered by vertex i's constraint if asked."""
+def _gathered(model: ti.template(), tet_force: ti.template(), i):
+    """(D p)_i: the corner forces of vertex i in ``tet_force``, summed in the Model's incidence order."""
     total = ti.Vector([0.0, 0.0, 0.0])
     for e in range(model.vertex_incidence_offsets[i], model.vertex_incidence_offsets[i + 1]):
         entry = model.vertex_incidence_entries[e]
         total += tet_force[entry // 4, entry % 4]
-    value = model.vertex_mass[i] * p[i] - h * total
+    return total
+
+
+@ti.func
+def _apply_vertex(model: ti.template(), cons: ti.template(), tet_force: ti.template(), p: ti.template(), h,
+                  i, filtered: ti.template()):
+    """(M p - h D p)_i with D p gathered from ``tet_force``; filtered by vertex i's constraint if asked."""
+    value = model.vertex_mass[i] * p[i] - h * _gathered(model, tet_force, i)
     if ti.static(filtered):
         value = project(cons, i, value)
     return value
@@ -148,42 +154,51 @@ def _preconditioned(model: ti.template(), cons: ti.template(), cg: ti.template()
 
 @ti.func
 def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
-              x: ti.template(), cg: ti.template(), h, tolerance, floor):
-    """w = the initial ``guess`` with the constraints' prescribed components, r = S (rhs - A w), z = p = S P^-1 r
+              x: ti.template(), cg: ti.template(), h, tolerance, floor, share: ti.template(), warm: ti.template()):
+    """w = the initial guess with the constraints' prescribed components, r = S (rhs - A w), z = p = S P^-1 r
     with the preconditioner of :mod:`fem.preconditioner` at the positions ``x`` of the last elastic pass;
     per-body thresholds. Returns the number of bodies still active. ``cg`` is the solver's
     :class:`fem.solver.DampingScratch`.
 
-    tolerance: relative reduction of the residual (preconditioned norm, r . z) from its initial value.
-    floor: residual relative to the right-hand side (mass norm) below which round-off dominates (a few
-    machine epsilons). The preconditioner keeps each body's rigid modes on the mass, so a residual with no net
-    force or torque (the explicit-kick guess) keeps none, and the solution conserves the linear and angular
-    momentum the constraints and the damping leave free however early CG stops.
+    tolerance: relative reduction of the residual (preconditioned norm, r . z). floor: residual relative to
+    the right-hand side (mass norm) below which round-off dominates (a few machine epsilons). The
+    preconditioner keeps each body's rigid modes on the mass, so a residual with no net force or torque keeps
+    none, and the solution conserves the linear and angular momentum the constraints and the damping leave
+    free however early CG stops.
+
+    Without ``warm`` (a contact's re-solve): the guess is ``guess``, and the threshold is ``tolerance`` times
+    the residual the guess leaves. With ``warm`` (a substep's first position or velocity solve): ``guess``
+    is the explicit kick M^-1 rhs, and the guess taken is the kick plus ``share``, the damping's share of the
+    same solve in the last substep (w - M^-1 rhs at its end; zero for a cold start), less its rigid motion
+    (its mass-weighted translation and rotation about the body's centre at ``x``), so the residual keeps no
+    net force or torque and the momenta stay exact. The threshold is then ``tolerance`` times the damping
+    impulse h D w of the guess, in the diagonal's norm (sum J_i |S h (D w)_i|^2): for the kick that is the
+    residual the kick leaves, for a free body r . z to round-off (the deflation adds nothing to a residual
+    without net force or torque), so a warm start stops where the cold one would, sooner
+    (docs/decisions.md, "warm-started damping solves").
     """
+    # The right-hand side's mass norm and each body's centre of mass.
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
-        cg.w[i] = _constrained(cons, i, guess[i])
-    damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
-    # r, and the terms of the right-hand side's mass norm and of each body's centre of mass.
-    ti.loop_config(serialize=model.serial_vertices)
-    for i in range(model.vertex_count):
-        cg.r[i] = project(cons, i, cg.rhs[i] - _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, True))
-        cg.jacobi[i] = pc.jacobi(model, i, h)
         m = model.vertex_mass[i]
         mx = m * x[i]
         cg.vertex_terms[i] = ti.Vector([cg.rhs[i].dot(cg.rhs[i] / m), mx[0], mx[1], mx[2], 0.0, 0.0, 0.0])
+        if ti.static(not warm):
+            cg.w[i] = _constrained(cons, i, guess[i])
     _vector_sums(model, cg.vertex_terms, cg.chunk_terms)
     ti.loop_config(serialize=model.serial_sums)
     for b in range(model.body_count):
         s = _body_vector_sum(model, cg.chunk_terms, b)
         cg.body_center[b] = ti.Vector([s[1], s[2], s[3]]) / model.body_mass[b]
         cg.body_threshold[b] = floor * floor * s[0]
-    # The inertia tensor about the centre and T^T r.
+    # The inertia tensor about the centre, and the rigid-mode components T^T M s of the share.
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         rho = x[i] - cg.body_center[model.vertex_body[i]]
         m = model.vertex_mass[i]
-        t = pc.rigid_terms(rho, cg.r[i])
+        t = ti.Vector.zero(float, 6)
+        if ti.static(warm):
+            t = pc.rigid_terms(rho, m * share[i])
         cg.vertex_gram_terms[i] = ti.Vector([m * (rho[1] * rho[1] + rho[2] * rho[2]),
                                              m * (rho[0] * rho[0] + rho[2] * rho[2]),
                                              m * (rho[0] * rho[0] + rho[1] * rho[1]),
@@ -202,7 +217,42 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
         s = cg.body_gram[b]
         inertia = ti.Matrix([[s[0], s[3], s[4]], [s[3], s[1], s[5]], [s[4], s[5], s[2]]])
         cg.body_inertia_inverse[b] = inertia.inverse()
-        residual = _tail(s, 6)
+        # the share's rigid motion G^-1 T^T M s (zero without a warm start)
+        cg.body_rigid_motion[b] = pc.gram_solve(model.body_mass[b], cg.body_inertia_inverse[b], _tail(s, 6))
+    if ti.static(warm):
+        ti.loop_config(serialize=model.serial_vertices)
+        for i in range(model.vertex_count):
+            b = model.vertex_body[i]
+            a = cg.body_rigid_motion[b]
+            start = guess[i]
+            # A body collapsed to a point or a line has a singular inertia tensor, so its share's rigid motion
+            # is not finite: it starts cold (its rotations about the collapse then move no vertex anyway).
+            if _finite(ti.Vector([a[0], a[1], a[2]])) and _finite(ti.Vector([a[3], a[4], a[5]])):
+                start += share[i] - pc.rigid_motion(a, x[i] - cg.body_center[b])
+            cg.w[i] = _constrained(cons, i, start)
+    damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
+    # r, T^T r, and for a warm start the damping impulse's norm.
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        b = model.vertex_body[i]
+        damping = _gathered(model, cg.tet_force, i)
+        r = project(cons, i, cg.rhs[i] - project(cons, i, model.vertex_mass[i] * cg.w[i] - h * damping))
+        cg.r[i] = r
+        j = pc.jacobi(model, i, h)
+        cg.jacobi[i] = j
+        impulse = 0.0
+        if ti.static(warm):
+            si = project(cons, i, h * damping)
+            impulse = j * si.dot(si)
+        t = pc.rigid_terms(x[i] - cg.body_center[b], r)
+        cg.vertex_terms[i] = ti.Vector([impulse, t[0], t[1], t[2], t[3], t[4], t[5]])
+    _vector_sums(model, cg.vertex_terms, cg.chunk_terms)
+    ti.loop_config(serialize=model.serial_sums)
+    for b in range(model.body_count):
+        s = _body_vector_sum(model, cg.chunk_terms, b)
+        if ti.static(warm):
+            cg.body_threshold[b] = ti.max(tolerance * tolerance * s[0], cg.body_threshold[b])
+        residual = _tail(s, 1)
         cg.body_rigid_residual[b] = residual
         cg.body_rigid_motion[b] = pc.gram_solve(model.body_mass[b], cg.body_inertia_inverse[b], residual)
     ti.loop_config(serialize=model.serial_vertices)
@@ -212,9 +262,11 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
     ti.loop_config(serialize=model.serial_sums)
     for b in range(model.body_count):
         rz = _finish_preconditioner(model, cg, b)
-        # Converged when the residual fell by ``tolerance`` from its start, or reached the round-off floor of
-        # the right-hand side; both per body.
-        threshold = ti.max(tolerance * tolerance * rz, cg.body_threshold[b])
+        # Converged when the residual fell by ``tolerance`` from its start (from the guess's damping impulse
+        # for a warm start), or reached the round-off floor of the right-hand side; both per body.
+        threshold = cg.body_threshold[b]
+        if ti.static(not warm):
+            threshold = ti.max(tolerance * tolerance * rz, threshold)
         cg.body_threshold[b] = threshold
         cg.body_rz[b] = rz
         cg.body_active[b] = 1 if rz > threshold else 0
@@ -231,11 +283,26 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
     return active
 
 
+@ti.func
+def _keep_share(model: ti.template(), cg: ti.template(), share: ti.template()):
+    """share = w - M^-1 rhs: the damping's share of the solve just ended, for the next substep's warm start."""
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        share[i] = cg.w[i] - cg.rhs[i] / model.vertex_mass[i]
+
+
+@launch.kernel
+def keep_share(model: ti.template(), cg: ti.template(), share: ti.template()):
+    """:func:`_keep_share` in its own launch (after a solve of a launch per iteration)."""
+    _keep_share(model, cg, share)
+
+
 @launch.kernel
 def cg_begin(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
-             x: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float) -> ti.i32:
+             x: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float, share: ti.template(),
+             warm: ti.template()) -> ti.i32:
     """The start of a damping solve (:func:`_cg_start`) in one launch; returns the bodies active."""
-    return _cg_start(model, control, cons, guess, x, cg, h, tolerance, floor)
+    return _cg_start(model, control, cons, guess, x, cg, h, tolerance, floor, share, warm)
 
 
 @ti.func
@@ -317,16 +384,18 @@ def cg_iteration(model: ti.template(), control: ti.template(), cons: ti.template
 @launch.kernel
 def cg_solve(model: ti.template(), control: ti.template(), cons: ti.template(), guess: ti.template(),
              x: ti.template(), cg: ti.template(), h: float, tolerance: float, floor: float,
-             max_iterations: ti.i32) -> ti.i32:
+             max_iterations: ti.i32, share: ti.template(), warm: ti.template()) -> ti.i32:
     """A whole damping solve in one launch, for an arena whose loops all run serially (every loop nested in
     the ``while`` is serial): the same iterations and bits as :func:`cg_begin`, then :func:`cg_iteration`
-    until no body is active. Returns the iterations taken (``max_iterations`` if some body did not
-    converge)."""
-    active = _cg_start(model, control, cons, guess, x, cg, h, tolerance, floor)
+    until no body is active, then with ``warm`` :func:`keep_share`. Returns the iterations taken
+    (``max_iterations`` if some body did not converge)."""
+    active = _cg_start(model, control, cons, guess, x, cg, h, tolerance, floor, share, warm)
     iteration = 0
     while active > 0 and iteration < max_iterations:
         active = _cg_iteration(model, control, cons, x, cg, h)
         iteration += 1
+    if ti.static(warm):
+        _keep_share(model, cg, share)
     return iteration
 
 

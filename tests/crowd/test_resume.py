@@ -192,3 +192,46 @@ def test_kill_9_then_resume_gives_the_uninterrupted_cache(scene_file, reference,
     assert "resumed after frame" in done.stdout
     _assert_same_frames(reference[0], cache)
     assert read_shot_cache(cache)["complete"]
+
+
+def test_a_checkpoint_without_damping_shares_resumes_cold(scene_file, reference, monkeypatch):
+    """A cache written before the damping solves were warm-started has checkpoints without their shares: it
+    stays readable and resumes, with cold solves, to the uninterrupted run within the CG tolerance's imprint
+    (not to its bits)."""
+    import h5py
+
+    from crowd.scene import read_scene
+    from crowd.shot import run_shot
+    from crowd.shot_cache import CHECKPOINT_OPTIONAL_ARRAYS, ShotCacheWriter
+
+    out = scene_file.parent / "old-checkpoint"
+    original = ShotCacheWriter.write_frame
+
+    def crash_at_index_7(self, index, rows, frame=None):
+        if index == 7:
+            raise KeyboardInterrupt("simulated Ctrl-C")
+        original(self, index, rows, frame)
+
+    monkeypatch.setattr(ShotCacheWriter, "write_frame", crash_at_index_7)
+    with pytest.raises(KeyboardInterrupt):
+        run_shot(read_scene(scene_file), out)
+    monkeypatch.setattr(ShotCacheWriter, "write_frame", original)
+    with h5py.File(out / "shot.h5", "a") as f:
+        for group in f["checkpoints"].values():
+            for key in CHECKPOINT_OPTIONAL_ARRAYS:
+                del group[key]
+    checkpoint = read_checkpoint(out / "shot.h5")
+    assert checkpoint["index"] == 6 and not set(CHECKPOINT_OPTIONAL_ARRAYS) & set(checkpoint)
+    summary = run_shot(read_scene(scene_file), out, resume=True)
+    assert summary["resumed_after_frame"] == 7
+    resumed, ref = read_shot_cache(out / "shot.h5"), read_shot_cache(reference[0])
+    assert resumed["complete"] and resumed["frames_done"] == FRAME_END
+    _assert_same_frames(reference[0], out / "shot.h5", frames=7)
+    for name, character in ref["characters"].items():
+        points = resumed["characters"][name]["points"]
+    moved = max(np.abs(c["points"][-1] - c["points"][0]).max() for c in ref["characters"].values())
+    differences = [np.abs(resumed["characters"][name]["points"][7:] - c["points"][7:]).max()
+                   for name, c in ref["characters"].items()]
+    assert max(differences) > 0.0  # cold solves: other bits
+    # the same solves to the same tolerance from another guess: measured 6e-8 m (the points' f32 rounding)
+    assert max(differences) < 1e-5 * moved
