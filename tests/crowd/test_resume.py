@@ -107,12 +107,12 @@ def test_reference_run_is_a_real_shot_with_checkpoints(reference):
     assert np.linalg.norm(standing.mean(axis=0) - centroid) < 0.05
 
 
-def test_resume_after_an_exception_reproduces_the_uninterrupted_run(scene_file, reference, monkeypatch):
+def _run_interrupted_at_index_7(scene_file, out, monkeypatch):
+    """The shot into ``out``, stopped by a simulated Ctrl-C as it writes frame index 7."""
     from crowd.scene import read_scene
     from crowd.shot import run_shot
     from crowd.shot_cache import ShotCacheWriter
 
-    out = scene_file.parent / "interrupted"
     original = ShotCacheWriter.write_frame
 
     def crash_at_index_7(self, index, rows, frame=None):
@@ -124,6 +124,14 @@ def test_resume_after_an_exception_reproduces_the_uninterrupted_run(scene_file, 
     with pytest.raises(KeyboardInterrupt):
         run_shot(read_scene(scene_file), out)
     monkeypatch.setattr(ShotCacheWriter, "write_frame", original)
+
+
+def test_resume_after_an_exception_reproduces_the_uninterrupted_run(scene_file, reference, monkeypatch):
+    from crowd.scene import read_scene
+    from crowd.shot import run_shot
+
+    out = scene_file.parent / "interrupted"
+    _run_interrupted_at_index_7(scene_file, out, monkeypatch)
     partial = read_shot_cache(out / "shot.h5")
     assert not partial["complete"] and partial["frames_done"] == 7
     _assert_same_frames(reference[0], out / "shot.h5", frames=7)
@@ -202,20 +210,10 @@ def test_a_checkpoint_without_damping_shares_resumes_cold(scene_file, reference,
 
     from crowd.scene import read_scene
     from crowd.shot import run_shot
-    from crowd.shot_cache import CHECKPOINT_OPTIONAL_ARRAYS, ShotCacheWriter
+    from crowd.shot_cache import CHECKPOINT_OPTIONAL_ARRAYS
 
     out = scene_file.parent / "old-checkpoint"
-    original = ShotCacheWriter.write_frame
-
-    def crash_at_index_7(self, index, rows, frame=None):
-        if index == 7:
-            raise KeyboardInterrupt("simulated Ctrl-C")
-        original(self, index, rows, frame)
-
-    monkeypatch.setattr(ShotCacheWriter, "write_frame", crash_at_index_7)
-    with pytest.raises(KeyboardInterrupt):
-        run_shot(read_scene(scene_file), out)
-    monkeypatch.setattr(ShotCacheWriter, "write_frame", original)
+    _run_interrupted_at_index_7(scene_file, out, monkeypatch)
     with h5py.File(out / "shot.h5", "a") as f:
         for group in f["checkpoints"].values():
             for key in CHECKPOINT_OPTIONAL_ARRAYS:
