@@ -174,8 +174,9 @@ def _cg_start(model: ti.template(), control: ti.template(), cons: ti.template(),
     net force or torque and the momenta stay exact. The threshold is then ``tolerance`` times the damping
     impulse h D w of the guess, in the diagonal's norm (sum J_i |S h (D w)_i|^2): for the kick that is the
     residual the kick leaves, for a free body r . z to round-off (the deflation adds nothing to a residual
-    without net force or torque), so a warm start stops where the cold one would, sooner
-    (docs/decisions.md, "warm-started damping solves").
+    without net force or torque), so a cold start stops where it did before; for a warm guess it is nearer
+    the solution's impulse, which damping makes smaller than the kick's, so a warm start also stops nearer
+    the solution (docs/decisions.md, "warm-started damping solves").
     """
     # The right-hand side's mass norm and each body's centre of mass.
     ti.loop_config(serialize=model.serial_vertices)
