@@ -56,14 +56,16 @@ class Collider:
         self.thickness = float(thickness)
         #: Start time [s] of the current substep (set by the caller through :meth:`set_time`).
         self.time = 0.0
-        #: Vertices found in contact by the last :meth:`detect`.
+        #: Vertices found in contact in the last substep (by :meth:`detect` and its second look).
         self.contact_count = 0
+        self._detect_parameters = None
 
     def set_time(self, t: float) -> None:
         """Tell the collider that the next substep starts at time t [s]."""
         if not np.isfinite(t):
             raise ValueError(f"{type(self).__name__}.set_time: expected a finite time [s], got {t!r}")
         self.time = float(t)
+        self._detect_parameters = None
 
     # -- pose and motion ---------------------------------------------------------------------------------
 
@@ -98,17 +100,24 @@ class Collider:
 
     # -- the solver hook -----------------------------------------------------------------------------------
 
-    def detect(self, model, constraints, x, w, dt: float) -> int:
-        """Mark free vertices at ``x`` [m] whose predicted positions x + dt w reach the collider posed at
-        ``self.time + dt`` as contacts (fem.solver.VertexConstraints); returns their count."""
+    def detect(self, model, constraints, x, w, dt: float, *, again: bool = False) -> int:
+        """Mark free vertices at ``x`` [m] whose predicted positions x + dt w [m/s] reach the collider posed at
+        ``self.time + dt`` as contacts (fem.solver.VertexConstraints); returns how many this call marked.
+
+        again: a second look in the same substep (the solver's, on the solved velocities, after a first on
+        its guess): reuses the first call's pose and adds to ``contact_count`` instead of replacing it.
+        """
         from fem import backend
 
         from . import collider_kernels as kk
 
-        # In the kernel precision, so float32 runs do not narrow float64 parameters inside the kernel.
-        prm = backend.to_real(self._parameters(self.time + dt, self.time + 0.5 * dt))
-        self.contact_count = int(self._detect(kk, model, constraints, x, w, float(dt), prm))
-        return self.contact_count
+        if not again or self._detect_parameters is None:
+            # In the kernel precision, so float32 runs do not narrow float64 parameters inside the kernel.
+            self._detect_parameters = backend.to_real(self._parameters(self.time + dt, self.time + 0.5 * dt))
+            self.contact_count = 0
+        marked = int(self._detect(kk, model, constraints, x, w, float(dt), self._detect_parameters))
+        self.contact_count += marked
+        return marked
 
     def _detect(self, kk, model, constraints, x, w, dt, prm) -> int:
         return kk.analytic_detect(model, constraints, x, w, dt, self.shape_id, prm)

@@ -158,6 +158,11 @@ class Solver:
         self._constraints = VertexConstraints(V)
         #: Vertices in contact during the last substep.
         self.contact_count = 0
+        #: Of those, the contacts the explicit kick's prediction missed and the solved velocities found (each
+        #: makes the position solve run again), and how many times the last substep's position solve ran
+        #: again (for such contacts, then for friction's sticking vertices).
+        self.last_missed_contacts = 0
+        self.last_position_resolves = 0
         #: agree(flag) -> bool: the decision of every arena stepping with this one (default: this arena's own).
         #: A shot across MPI ranks sets it to an any-reduction over the ranks, so the contact branches, which
         #: re-solve every body, run in every rank's arena exactly when they run in the one-process arena.
@@ -176,9 +181,10 @@ class Solver:
              targets: bool = True) -> None:
         """Advance one substep of ``dt`` [s] from ``state_in`` into ``state_out`` (may be the same object).
 
-        colliders: objects with ``detect(model, constraints, x, w, dt)`` that mark the vertices whose
-        predicted positions x + dt w reach them (:class:`VertexConstraints`), e.g.
-        :class:`collision.ColliderPlane`. The solver enforces the contacts and friction. targets: apply the
+        colliders: objects with ``detect(model, constraints, x, w, dt, again=False)`` that mark the free
+        vertices whose predicted positions x + dt w reach them (:class:`VertexConstraints`), e.g.
+        :class:`collision.ColliderPlane`; called on the explicit kick, then ``again`` on the first position
+        solve's solution. The solver enforces the contacts and friction. targets: apply the
         target springs at the end of the step; False leaves them to :meth:`apply_targets`, for callers that
         place the targets from the stepped state (the crowd rigid layer).
         """
@@ -195,8 +201,8 @@ class Solver:
         # The step's kernels run over the Model, or over its all-serial view where this step runs serially.
         m = loops.serial_model if self._serial_step else self.model
         ck.load_pins(m, control, cons)
-        # Position update at x^n; contacts found on the predicted positions enter the damping solve as
-        # constraints, then friction (fem-anchors 2.1 step 4).
+        # Position update at x^n; contacts enter the damping solve as constraints, then friction (fem-anchors
+        # 2.1 step 4).
         self._elastic(control, state_in.x, m)
         sk.half_step_rhs(m, control, state_in.v, self._force, *g, h, self._cg)
         # Initial guess: the explicit kick M^-1 rhs (half_step_rhs leaves it in w) plus the damping's share of
@@ -205,19 +211,29 @@ class Solver:
         # momentum and angular momentum are exact however early CG stops; and what CG leaves unresolved is a
         # share of the damping only, not of the elastic and gravity kick (a free fall is exact). The share
         # without its rigid motion keeps all of that and starts nearer the solution.
-        it_pos = self._solve_damping(control, self._w, h, self._cg.share_position)
-        contacts = 0
+        # Contacts are found first on the positions the kick predicts, so the first solve already holds them,
+        # then again on its solution: only contacts the kick missed make the position solve run again
+        # (docs/decisions.md, "contacts predicted from the kick").
+        share = self._cg.share_position
         for collider in colliders:
             collider.detect(m, cons, state_in.x, self._w, dt)
+        it_pos = self._solve_damping(control, self._w, h, share)
+        contacts = missed = 0
+        for collider in colliders:
+            missed += collider.detect(m, cons, state_in.x, self._w, dt, again=True)
         if colliders:
             contacts = ck.count_contacts(m, cons)
         # The contact branches re-solve every body of the arena, so whether they run must not depend on
         # which bodies share the arena: arenas stepping together (MPI ranks) agree through self.agree.
         in_contact = self.agree(contacts > 0)
-        if in_contact:
+        resolves = 0
+        if self.agree(missed > 0):
             it_pos += self._solve_damping(control, self._w, h)
+            resolves += 1
+        if in_contact:
             if self.agree(bool(sk.position_friction(m, control, cons, self._cg, h))):
                 it_pos += self._solve_damping(control, self._w, h)
+                resolves += 1
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
             it_vol_pos = self.volume.project(control, cons, state_in.x, self._w, dt, correct_volume=True)
@@ -241,6 +257,8 @@ class Solver:
         bad = sk.finish_step(m, control, self._x_new, self._w, state_out.x, state_out.v, dt,
                              bool(targets and control.has_targets), self._vertex_term, self._chunk_flag)
         self.contact_count = int(contacts)
+        self.last_missed_contacts = int(missed)
+        self.last_position_resolves = resolves
         self.step_count += 1
         self._warm_state = (id(state_out), state_out.version)
         self.last_cg_iterations = (it_pos, it_vel)

@@ -1,0 +1,87 @@
+"""Contacts predicted from the explicit kick (docs/decisions.md, "contacts predicted from the kick"): a contact
+the kick predicts is held from the first position solve, one it misses is found on the solution and solved
+again."""
+
+import numpy as np
+
+from collision import ColliderPlane
+from fem.generators import box_tet_mesh
+from fem.materials import Corotated
+
+G = 9.81
+
+
+def _block(damping, cells=(2, 2, 2), size=(0.2, 0.2, 0.2), origin=(0.0, 0.0, 0.0), **solver_options):
+    from fem.model import ModelBuilder
+    from fem.solver import Solver
+
+    mesh = box_tet_mesh(cells, size, origin=origin)
+    builder = ModelBuilder()
+    builder.add_body(mesh, Corotated(youngs_modulus=2e4, poisson_ratio=0.3, density=1000.0), damping=damping)
+    model = builder.finalize()
+    return mesh, model, Solver(model, gravity=(0.0, -G, 0.0), **solver_options)
+
+
+def test_a_resting_block_holds_its_contacts_from_the_first_solve(taichi_f64):
+    """Settled on the floor, every substep's contacts are the ones the kick predicted (the position solve
+    runs again for friction only), and the bottom stays on the floor."""
+    mesh, model, solver = _block(damping=0.1)
+    floor = ColliderPlane(friction=1.0)
+    state, control = model.state(), model.control()
+    for _ in range(24):  # 1 s: lands (it starts on the floor) and settles
+        solver.advance(state, control, 1.0 / 24.0, colliders=[floor])
+    missed, resolves, steps = 0, 0, 0
+    bottom = np.isclose(mesh.vertices[:, 1], 0.0)
+    dt = 1.0 / 240.0
+    for _ in range(48):
+        floor.set_time(0.0)
+        solver.step(state, state, control, dt, colliders=[floor])
+        missed += solver.last_missed_contacts
+        resolves += solver.last_position_resolves
+        steps += 1
+        assert solver.contact_count == floor.contact_count == bottom.sum()
+    assert missed == 0
+    assert resolves == steps, "the sticking contacts' friction re-solve, and no other"
+    assert np.abs(state.positions()[bottom, 1]).max() < 1e-12, "the bottom sank into or left the floor"
+
+
+def _falling_block_with_a_rising_corner(cg_tolerance):
+    """A block 2 mm above the floor falling at 1 m/s, one bottom corner rising at 1 m/s relative to it, and
+    damped hard: the explicit kick keeps that corner off the floor over a 1/240 s substep,
+    while the damped solution, which takes most of its relative velocity away, brings it down (4 mm)."""
+    mesh, model, solver = _block(damping=1.0, origin=(0.0, 0.002, 0.0), cg_tolerance=cg_tolerance)
+    state, control = model.state(), model.control()
+    v = np.tile([0.0, -1.0, 0.0], (mesh.vertex_count, 1))
+    bottom = np.flatnonzero(np.isclose(mesh.vertices[:, 1], 0.002))
+    corner = bottom[np.argmin(mesh.vertices[bottom, 0] + mesh.vertices[bottom, 2])]
+    v[corner, 1] = 0.0
+    state.set(velocities=v)
+    return model, solver, state, control, bottom, corner
+
+
+def test_a_contact_the_guess_misses_is_found_on_the_solution(taichi_f64):
+    """The rising corner is missed by the guess and found on the solution: the position solve runs once more
+    (then again for friction), and the corner ends the step on the floor like the rest of the bottom (a
+    plane contact removes the whole gap at x: exactly 0 m), none below it."""
+    dt = 1.0 / 240.0
+    model, solver, state, control, bottom, corner = _falling_block_with_a_rising_corner(1e-10)
+    floor = ColliderPlane(friction=0.5)
+    solver.step(state, state, control, dt, colliders=[floor])
+    assert solver.last_missed_contacts == 1
+    assert solver.contact_count == floor.contact_count == len(bottom)
+    assert solver.last_position_resolves == 2
+    y = state.positions()[:, 1]
+    assert np.abs(y[bottom]).max() < 1e-12
+    assert y.min() >= -1e-12
+
+
+def test_the_missed_corner_is_a_real_miss(taichi_f64):
+    """Without the floor, the solved step takes the rising corner below it, while the explicit kick keeps it
+    2 mm minus g dt^2 / 2 above: a contact only the solution finds."""
+    dt = 1.0 / 240.0
+    model, solver, state, control, bottom, corner = _falling_block_with_a_rising_corner(1e-10)
+    y0 = state.positions()[corner, 1]
+    kicked = y0 + dt * (0.0 - 0.5 * dt * G)  # the kick at the rest shape: no elastic force, gravity only
+    solver.step(state, state, control, dt)
+    assert kicked > 1e-3
+    assert state.positions()[corner, 1] < -1e-4
