@@ -48,10 +48,12 @@ def load_pins(model: ti.template(), control: ti.template(), cons: ti.template())
 
 @launch.kernel
 def count_contacts(model: ti.template(), cons: ti.template()) -> ti.i32:
+    """The vertices in contact: normal-constrained, or kept by friction (sticking or sliding; after
+    :func:`friction_position`, which releases the contacts that pull)."""
     total = 0
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
-        if cons.kind[i] == KIND_NORMAL:
+        if cons.kind[i] == KIND_NORMAL or cons.contact[i] != 0:
             total += 1
     return total
 
@@ -74,9 +76,14 @@ def _tangential(cons: ti.template(), i, v):
 @ti.func
 def friction_position(cons: ti.template(), w: ti.template(), i):
     """Coulomb friction on vertex i's v^{n+1/2} (``w``) from its impulse, if it is normal-constrained; a
-    sticking vertex becomes fully constrained. Returns 1 if it sticks, else 0."""
-    sticking = 0
-    if cons.kind[i] == KIND_NORMAL:
+    sticking vertex becomes fully constrained. A contact whose impulse pulls (n . c < 0: the body would leave
+    the surface) is released instead, free in the re-solve. Returns 1 if it sticks or is released, else 0."""
+    changed = 0
+    if cons.kind[i] == KIND_NORMAL and cons.impulse[i] < 0.0:
+        cons.kind[i] = KIND_FREE
+        cons.contact[i] = 0
+        changed = 1
+    elif cons.kind[i] == KIND_NORMAL:
         vt = _tangential(cons, i, w[i])
         speed = vt.norm()
         budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
@@ -85,11 +92,11 @@ def friction_position(cons: ti.template(), w: ti.template(), i):
             cons.kind[i] = KIND_FULL
             cons.velocity[i] = w[i]
             cons.contact[i] = 2
-            sticking = 1
+            changed = 1
         else:
             w[i] -= vt * (budget / speed)
             cons.contact[i] = 1
-    return sticking
+    return changed
 
 
 @launch.kernel

@@ -156,11 +156,11 @@ class Solver:
         self._force = ti.Vector.field(3, float, V)
         self._x_new = ti.Vector.field(3, float, V)
         self._constraints = VertexConstraints(V)
-        #: Vertices in contact during the last substep.
+        #: Vertices in contact during the last substep (after friction released the contacts that pull).
         self.contact_count = 0
         #: Of those, the contacts the explicit kick's prediction missed and the solved velocities found (each
         #: makes the position solve run again), and how many times the last substep's position solve ran
-        #: again (for such contacts, then for friction's sticking vertices).
+        #: again (for such contacts, then for friction's sticking and released vertices).
         self.last_missed_contacts = 0
         self.last_position_resolves = 0
         #: agree(flag) -> bool: the decision of every arena stepping with this one (default: this arena's own).
@@ -231,9 +231,12 @@ class Solver:
             it_pos += self._solve_damping(control, self._w, h)
             resolves += 1
         if in_contact:
+            # Friction, and the contacts whose impulse pulls released: the solve runs again if any vertex
+            # stuck or was released.
             if self.agree(bool(sk.position_friction(m, control, cons, self._cg, h))):
                 it_pos += self._solve_damping(control, self._w, h)
                 resolves += 1
+            contacts = ck.count_contacts(m, cons)
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
             it_vol_pos = self.volume.project(control, cons, state_in.x, self._w, dt, correct_volume=True)

@@ -43,7 +43,8 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
                       h: float) -> ti.i32:
     """After the position solve in contact, in one launch: (M - h D) w of the solution cg.w (the damping frames
     of the last elastic pass), each normal-constrained vertex's impulse from it and cg.rhs, and Coulomb
-    friction on cg.w (:func:`fem.contact_kernels.friction_position`). Returns the sticking vertices."""
+    friction on cg.w (:func:`fem.contact_kernels.friction_position`, which releases the contacts that pull).
+    Returns the vertices that stick or were released."""
     damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
     sticking = 0
     ti.loop_config(serialize=model.serial_vertices)

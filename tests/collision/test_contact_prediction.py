@@ -85,3 +85,29 @@ def test_the_missed_corner_is_a_real_miss(taichi_f64):
     solver.step(state, state, control, dt)
     assert kicked > 1e-3
     assert state.positions()[corner, 1] < -1e-4
+
+
+def test_a_predicted_contact_that_pulls_is_released(taichi_f64):
+    """A block on the floor rising at 1 m/s with its bottom layer falling at 1 m/s relative to it, damped
+    hard: the kick predicts the bottom into the floor, but the damped solution lifts it (the body drags it
+    up), so each contact's impulse pulls. Released, the step is the step without the floor (to the solves'
+    accuracy), and nothing is left in contact."""
+    dt = 1.0 / 240.0
+    results = []
+    for with_floor in (True, False):
+        mesh, model, solver = _block(damping=1.0, cg_tolerance=1e-10)
+        state, control = model.state(), model.control()
+        v = np.tile([0.0, 1.0, 0.0], (mesh.vertex_count, 1))
+        bottom = np.isclose(mesh.vertices[:, 1], 0.0)
+        v[bottom, 1] = -1.0
+        state.set(velocities=v)
+        floor = ColliderPlane(friction=0.5)
+        solver.step(state, state, control, dt, colliders=[floor] if with_floor else [])
+        results.append(state.positions())
+        if with_floor:
+            assert floor.contact_count == bottom.sum(), "the kick predicts every bottom vertex into the floor"
+            assert solver.contact_count == 0 and solver.last_missed_contacts == 0
+            assert solver.last_position_resolves == 1
+    released, free = results
+    assert free[bottom, 1].min() > 1e-4, "the damped step lifts the bottom"
+    np.testing.assert_allclose(released, free, rtol=0.0, atol=1e-9)
