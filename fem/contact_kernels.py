@@ -19,6 +19,10 @@ KIND_FREE = 0
 KIND_FULL = 1
 KIND_NORMAL = 2
 
+#: Depth [m] above which a contact counts as pushed out of the surface in its substep (not released when its
+#: impulse pulls): above the round-off of float32 positions of a few metres (their spacing is 2.4e-7 m at 3 m).
+PUSH_OUT_MARGIN = 1e-5
+
 
 @ti.func
 def project(cons: ti.template(), i, r):
@@ -74,12 +78,22 @@ def _tangential(cons: ti.template(), i, v):
 
 
 @ti.func
-def friction_position(cons: ti.template(), w: ti.template(), i):
+def _pushed_out(cons: ti.template(), i, dt):
+    """Whether the normal constraint of vertex i pushes it out of the surface over the substep ``dt`` [s] by
+    more than :data:`PUSH_OUT_MARGIN` (it was inside the contact thickness), relative to the surface's motion."""
+    n = cons.normal[i]
+    return dt * n.dot(cons.velocity[i] - cons.surface_velocity[i]) > PUSH_OUT_MARGIN
+
+
+@ti.func
+def friction_position(cons: ti.template(), w: ti.template(), i, dt):
     """Coulomb friction on vertex i's v^{n+1/2} (``w``) from its impulse, if it is normal-constrained; a
     sticking vertex becomes fully constrained. A contact whose impulse pulls (n . c < 0: the body would leave
-    the surface) is released instead, free in the re-solve. Returns 1 if it sticks or is released, else 0."""
+    the surface) is released instead, free in the re-solve, unless its constraint pushes it out of the surface
+    (:func:`_pushed_out`; there the impulse is the push-out's, which released would become velocity). Returns
+    1 if it sticks or is released, else 0. dt: the substep [s]."""
     changed = 0
-    if cons.kind[i] == KIND_NORMAL and cons.impulse[i] < 0.0:
+    if cons.kind[i] == KIND_NORMAL and cons.impulse[i] < 0.0 and not _pushed_out(cons, i, dt):
         cons.kind[i] = KIND_FREE
         cons.contact[i] = 0
         changed = 1

@@ -51,7 +51,7 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
     for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL:
             contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
-            sticking += friction_position(cons, cg.w, i)
+            sticking += friction_position(cons, cg.w, i, 2.0 * h)
     return sticking
 
 

@@ -111,3 +111,24 @@ def test_a_predicted_contact_that_pulls_is_released(taichi_f64):
     released, free = results
     assert free[bottom, 1].min() > 1e-4, "the damped step lifts the bottom"
     np.testing.assert_allclose(released, free, rtol=0.0, atol=1e-9)
+
+
+def test_a_contact_pushed_out_of_the_floor_is_kept_though_its_neighbours_drag_it(taichi_f64):
+    """A block sunk 10 mm into the floor but for one bottom corner sunk 1 mm, damped hard: the push-out moves
+    the deep vertices 10 mm in the step and drags the shallow corner faster than its own 1 mm, so its impulse
+    pulls; a pushed-out contact is kept anyway, so the corner lands on the floor at rest in the normal
+    direction like the rest of the bottom (released, it would keep the drag as velocity)."""
+    dt = 1.0 / 240.0
+    mesh, model, solver = _block(damping=1.0, origin=(0.0, -0.01, 0.0), cg_tolerance=1e-10)
+    state, control = model.state(), model.control()
+    x = mesh.vertices.copy()
+    bottom = np.flatnonzero(np.isclose(x[:, 1], -0.01))
+    corner = bottom[np.argmin(x[bottom, 0] + x[bottom, 2])]
+    x[corner, 1] = -0.001
+    state.set(positions=x)
+    floor = ColliderPlane(friction=0.0)
+    solver.step(state, state, control, dt, colliders=[floor])
+    assert solver.contact_count == floor.contact_count == len(bottom)
+    y, vy = state.positions()[:, 1], state.velocities()[:, 1]
+    assert np.abs(y[bottom]).max() < 1e-12, "the bottom, the corner included, lands on the floor"
+    assert np.abs(vy[bottom]).max() < 1e-12, "and its normal velocity is the floor's"
