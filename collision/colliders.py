@@ -105,7 +105,7 @@ class Collider:
         ``self.time + dt`` as contacts (fem.solver.VertexConstraints); returns how many this call marked.
 
         again: a second look in the same substep (the solver's, on the solved velocities, after a first on
-        its guess): reuses the first call's pose and adds to ``contact_count`` instead of replacing it.
+        the explicit kick): reuses the first call's pose and adds to ``contact_count`` instead of replacing it.
         """
         from fem import backend
 

@@ -46,13 +46,13 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
     friction on cg.w (:func:`fem.contact_kernels.friction_position`, which releases the contacts that pull).
     Returns the vertices that stick or were released."""
     damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
-    sticking = 0
+    changed = 0
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL:
             contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
-            sticking += friction_position(cons, cg.w, i, 2.0 * h)
-    return sticking
+            changed += friction_position(cons, cg.w, i, 2.0 * h)
+    return changed
 
 
 @launch.kernel

@@ -1,6 +1,7 @@
 """Contacts predicted from the explicit kick (docs/decisions.md, "contacts predicted from the kick"): a contact
 the kick predicts is held from the first position solve, one it misses is found on the solution and solved
-again."""
+again; a predicted contact that pulls is released (the step is then the step without the floor), unless its
+constraint is pushing the vertex out of the floor."""
 
 import numpy as np
 
