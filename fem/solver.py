@@ -214,15 +214,14 @@ class Solver:
         # Contacts are found first on the positions the kick predicts, so the first solve already holds them,
         # then again on its solution: only contacts the kick missed make the position solve run again
         # (docs/decisions.md, "contacts predicted from the kick").
-        share = self._cg.share_position
+        # Each detect marks free vertices only, so the marks add up to the contacts without a count.
+        predicted = missed = 0
         for collider in colliders:
-            collider.detect(m, cons, state_in.x, self._w, dt)
-        it_pos = self._solve_damping(control, self._w, h, share)
-        contacts = missed = 0
+            predicted += collider.detect(m, cons, state_in.x, self._w, dt)
+        it_pos = self._solve_damping(control, self._w, h, self._cg.share_position)
         for collider in colliders:
             missed += collider.detect(m, cons, state_in.x, self._w, dt, again=True)
-        if colliders:
-            contacts = ck.count_contacts(m, cons)
+        contacts = predicted + missed
         # The contact branches re-solve every body of the arena, so whether they run must not depend on
         # which bodies share the arena: arenas stepping together (MPI ranks) agree through self.agree.
         in_contact = self.agree(contacts > 0)
