@@ -505,7 +505,8 @@ class Shot:
     def _checkpoint(self, index: int, state, control, stats) -> dict:
         """Everything the frame loop carries from one frame to the next, after frame ``index``: the tet
         state and the damping solves' warm starts (:meth:`fem.solver.Solver.damping_shares`; both in the
-        kernel precision, so restoring is exact), the weak drive's body accelerations, the placement
+        kernel precision, so restoring is exact), the contacts predicted to stick
+        (:meth:`fem.solver.Solver.stuck_contacts`), the weak drive's body accelerations, the placement
         rotations, the time of the rest state in the control, the step count and the summary's running
         numbers."""
         rotations = np.full((len(self.instances), 3, 3), np.nan)
@@ -516,6 +517,7 @@ class Shot:
         checkpoint = {"index": index, "x": state.x.to_numpy(), "v": state.v.to_numpy(),
                       "share_position": shares.share_position.to_numpy(),
                       "share_velocity": shares.share_velocity.to_numpy(),
+                      "stuck_contacts": self.solver.stuck_contacts().astype(np.uint8),
                       "body_acceleration": control.body_acceleration.to_numpy(), "placement_rotation": rotations,
                       "rest_time": float(stats["rest_time"]), "step_count": int(self.solver.step_count),
                       "substeps": int(stats["substeps"]), "contacts": int(stats["contacts"]),
@@ -534,6 +536,8 @@ class Shot:
         per_vertex = ("x", "v", "share_position", "share_velocity")
         for key in per_vertex:
             whole[key] = np.zeros((V, 3), dtype=checkpoint[key].dtype)
+        per_vertex += ("stuck_contacts",)
+        whole["stuck_contacts"] = np.zeros(V, dtype=np.uint8)
         for key, shape in (("body_acceleration", (B, 3)), ("placement_rotation", (B, 3, 3)),
                            ("deviation", (B,)), ("start_centroids", (B, 3))):
             whole[key] = np.zeros(shape, dtype=checkpoint[key].dtype)
@@ -564,18 +568,24 @@ class Shot:
         if any(share.shape != x.shape for share in shares):
             raise ValueError(f"resume: checkpoint damping shares have shapes {[a.shape for a in shares]}, "
                              f"expected {x.shape} like its state")
+        # Checkpoints written before contacts were predicted to stick have none: the run resumes as cold.
+        stuck = np.asarray(checkpoint.get("stuck_contacts", np.zeros(len(x), np.uint8)))
+        if stuck.shape != (len(x),) or not np.isin(stuck, (0, 1)).all():
+            raise ValueError(f"resume: checkpoint stuck_contacts: expected {len(x)} values of 0 or 1 (one per "
+                             f"vertex), got shape {stuck.shape}")
         if self.ranks.size > 1:  # the single-process checkpoint: this rank's characters' parts of it
             layout = self._global_layout(self.ranks.rank)
             x = np.concatenate([x[glob] for _, glob in layout])
             v = np.concatenate([v[glob] for _, glob in layout])
             shares = [np.concatenate([share[glob] for _, glob in layout]) for share in shares]
+            stuck = np.concatenate([stuck[glob] for _, glob in layout])
             owned = [i.index for i in self.instances]
             checkpoint = {**checkpoint, **{key: np.asarray(checkpoint[key])[owned] for key in
                                            ("body_acceleration", "placement_rotation", "deviation",
                                             "start_centroids")}}
         state.x.from_numpy(x.astype(state.x.to_numpy().dtype))
         state.v.from_numpy(v.astype(state.v.to_numpy().dtype))
-        self.solver.set_damping_shares(state, np.stack(shares))
+        self.solver.set_damping_shares(state, np.stack(shares), stuck_contacts=stuck.astype(bool))
         acc = np.asarray(checkpoint["body_acceleration"])
         control.body_acceleration.from_numpy(acc.astype(control.body_acceleration.to_numpy().dtype))
         for i, rotation in zip(self.instances, np.asarray(checkpoint["placement_rotation"])):

@@ -17,8 +17,9 @@ Layout (``docs/scenes.md``), format ``crowdsim.shot``, version 1:
   ``crowd run --from-frame`` adds one; the root ``scene`` and ``config_hash`` are the latest take's;
 - ``checkpoints/<index>`` (index: 0-based frame, 6 digits) every ``checkpoint_every`` frames: the whole
   simulation state after that frame (``x``, ``v`` and the damping solves' warm starts ``share_position``,
-  ``share_velocity`` (vertex_count, 3) in the kernel precision (caches from before the warm starts lack
-  them; such a checkpoint resumes cold), ``body_acceleration``,
+  ``share_velocity`` (vertex_count, 3) in the kernel precision and ``stuck_contacts`` (vertex_count,) uint8,
+  the contacts predicted to stick in the next substep (caches from before the warm starts lack the shares,
+  those from before the prediction the contacts; such a checkpoint resumes cold), ``body_acceleration``,
   ``placement_rotation`` (characters, 3, 3), NaN where none, ``deviation``, ``start_centroids``; attributes
   ``index``, ``rest_time``, ``step_count``, ``substeps``, ``contacts``, ``max_depth``, ``max_kinetic``,
   ``energy_start`` (JSON)), written after the frame's data, so ``crowd run --resume`` continues from it;
@@ -42,8 +43,9 @@ FORMAT_VERSION = 2
 FRAME_FIELDS = (("substeps", np.int32), ("contacts", np.int32), ("kinetic_energy", np.float64),
                 ("elastic_energy", np.float64), ("seconds", np.float64), ("take", np.int32))
 CHECKPOINT_ARRAYS = ("x", "v", "body_acceleration", "placement_rotation", "deviation", "start_centroids")
-#: Arrays a checkpoint has from the damping solves' warm starts on (read where present).
-CHECKPOINT_OPTIONAL_ARRAYS = ("share_position", "share_velocity")
+#: Arrays a checkpoint has from the damping solves' warm starts on (the shares) and from the sticking contacts'
+#: prediction on (``stuck_contacts``), read where present.
+CHECKPOINT_OPTIONAL_ARRAYS = ("share_position", "share_velocity", "stuck_contacts")
 CHECKPOINT_ATTRS = ("index", "rest_time", "step_count", "substeps", "contacts", "max_depth", "max_kinetic")
 
 

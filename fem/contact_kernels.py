@@ -9,6 +9,11 @@ the residual), divided by the vertex mass, is the normal velocity change dv_n th
 tangential velocity relative to the surface is at most mu dv_n the vertex sticks (static friction), else it
 loses mu dv_n of it (kinetic friction). Both updates are half kicks: the position update from v^n to
 v^{n+1/2}, the velocity update from v^{n+1/2} to v^{n+1}.
+
+A contact that ended the last position update sticking and is found again is predicted to stick
+(:func:`predict_sticking`): it enters the position solve held, at the surface's tangential velocity. After
+the solve the whole constraint impulse c = (A w - rhs) / m of such a vertex is known, and it stays stuck if c
+lies in the friction cone, |c_t| <= mu c_n (docs/decisions.md, "sticking predicted").
 """
 
 import taichi as ti
@@ -83,6 +88,49 @@ def _pushed_out(cons: ti.template(), i, dt):
     more than :data:`PUSH_OUT_MARGIN` (it was inside the contact thickness), relative to the surface's motion."""
     n = cons.normal[i]
     return dt * n.dot(cons.velocity[i] - cons.surface_velocity[i]) > PUSH_OUT_MARGIN
+
+
+@launch.kernel
+def predict_sticking(model: ti.template(), cons: ti.template()) -> ti.i32:
+    """Hold the contacts predicted to stick: each normal-constrained vertex (just found by a collider) that
+    ended the last position update sticking (``cons.stuck``) becomes fully constrained at the velocity a
+    stick would give it, the prescribed normal velocity plus the surface's tangential velocity, with
+    ``contact`` 2. Returns how many."""
+    held = 0
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        if cons.kind[i] == KIND_NORMAL and cons.stuck[i] != 0:
+            n = cons.normal[i]
+            surface = cons.surface_velocity[i]
+            cons.kind[i] = KIND_FULL
+            cons.velocity[i] = cons.velocity[i] + surface - n.dot(surface) * n
+            cons.contact[i] = 2
+            held += 1
+    return held
+
+
+@ti.func
+def held_friction(cons: ti.template(), i, applied, rhs, mass, dt):
+    """The check of a contact held by :func:`predict_sticking` (vertex i, ``kind`` 1 and ``contact`` 2) after
+    the position solve, from ``applied`` = (A w)_i, ``rhs`` = rhs_i and its mass [kg]: the constraint impulse
+    c = (applied - rhs) / m [m/s]. It pulls (n . c < 0, not pushed out: :func:`_pushed_out`): released;
+    outside the friction cone (|c_t| > mu n . c): sliding, normal-constrained again; else it stays stuck.
+    Returns 1 if it was released or slides (the solve must run again), else 0. dt: the substep [s]."""
+    changed = 0
+    n = cons.normal[i]
+    c = (applied - rhs) / mass
+    c_n = n.dot(c)
+    cons.impulse[i] = c_n
+    if c_n < 0.0 and not _pushed_out(cons, i, dt):
+        cons.kind[i] = KIND_FREE
+        cons.contact[i] = 0
+        changed = 1
+    elif (c - c_n * n).norm() > cons.friction[i] * ti.max(c_n, 0.0):
+        cons.kind[i] = KIND_NORMAL
+        cons.velocity[i] = n.dot(cons.velocity[i]) * n
+        cons.contact[i] = 1
+        changed = 1
+    return changed
 
 
 @ti.func

@@ -52,6 +52,9 @@ class VertexConstraints:
     Colliders fill contacts through ``detect``: for a vertex with ``kind == 0`` they may set kind 2, the
     outward unit ``normal``, the prescribed normal velocity as the vector ``velocity`` (normal * speed [m/s]),
     the Coulomb ``friction`` coefficient and the touched surface's ``surface_velocity`` [m/s].
+
+    ``stuck`` (vertex_count,) i32 outlives the substep: 1 where the vertex ended the last position update
+    sticking (``contact == 2``), the prediction of :func:`fem.contact_kernels.predict_sticking`.
     """
 
     def __init__(self, vertex_count: int):
@@ -62,6 +65,7 @@ class VertexConstraints:
         self.surface_velocity = ti.Vector.field(3, float, vertex_count)
         self.impulse = ti.field(float, vertex_count)
         self.contact = ti.field(ti.i32, vertex_count)
+        self.stuck = ti.field(ti.i32, vertex_count)
 
 
 @backend.kernel_object
@@ -163,6 +167,8 @@ class Solver:
         #: again (for such contacts, then for friction's sticking and released vertices).
         self.last_missed_contacts = 0
         self.last_position_resolves = 0
+        #: Contacts the last step held from the start as predicted to stick (:func:`fem.contact_kernels.predict_sticking`).
+        self.last_held_contacts = 0
         #: agree(flag) -> bool: the decision of every arena stepping with this one (default: this arena's own).
         #: A shot across MPI ranks sets it to an any-reduction over the ranks, so the contact branches, which
         #: re-solve every body, run in every rank's arena exactly when they run in the one-process arena.
@@ -215,9 +221,13 @@ class Solver:
         # then again on its solution: only contacts the kick missed make the position solve run again
         # (docs/decisions.md, "contacts predicted from the kick").
         # Each detect marks free vertices only, so the marks add up to the contacts without a count.
-        predicted = missed = 0
+        # A contact found again that ended the last position update sticking enters the solve held, checked
+        # against the friction cone after it (docs/decisions.md, "sticking predicted").
+        predicted = missed = held = 0
         for collider in colliders:
             predicted += collider.detect(m, cons, state_in.x, self._w, dt)
+        if predicted:
+            held = ck.predict_sticking(m, cons)
         it_pos = self._solve_damping(control, self._w, h, self._cg.share_position)
         for collider in colliders:
             missed += collider.detect(m, cons, state_in.x, self._w, dt, again=True)
@@ -239,7 +249,7 @@ class Solver:
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
             it_vol_pos = self.volume.project(control, cons, state_in.x, self._w, dt, correct_volume=True)
-        sk.advance_positions(m, state_in.x, self._w, dt, self._x_new)
+        sk.advance_positions(m, cons, state_in.x, self._w, dt, self._x_new)
         # Velocity update at x^{n+1}: a second half kick from v^{n+1/2}, with the damping of the whole step
         # trapezoidal (the D (v^n - v^{n+1/2}) term of the right-hand side).
         x1 = self._x_new
@@ -261,6 +271,7 @@ class Solver:
         self.contact_count = int(contacts)
         self.last_missed_contacts = int(missed)
         self.last_position_resolves = resolves
+        self.last_held_contacts = int(held)
         self.step_count += 1
         self._warm_state = (id(state_out), state_out.version)
         self.last_cg_iterations = (it_pos, it_vel)
@@ -279,22 +290,37 @@ class Solver:
         cg = self._cg
         return np.stack([cg.share_position.to_numpy(), cg.share_velocity.to_numpy()]).astype(np.float64)
 
-    def set_damping_shares(self, state: State, shares: np.ndarray) -> None:
-        """Restore :meth:`damping_shares` ``shares`` (2, vertex_count, 3) for a step from ``state``, as it is
-        now (a checkpoint's state, restored first)."""
+    def stuck_contacts(self) -> np.ndarray:
+        """Per vertex (vertex_count,) bool: whether it ended the last step's position update sticking to a
+        collider, which the next step from the State that step ended in predicts to stick again
+        (:func:`fem.contact_kernels.predict_sticking`); like :meth:`damping_shares`, part of what a re-sim
+        must restore to repeat a run's bits."""
+        return self._constraints.stuck.to_numpy() != 0
+
+    def set_damping_shares(self, state: State, shares: np.ndarray, stuck_contacts=None) -> None:
+        """Restore :meth:`damping_shares` ``shares`` (2, vertex_count, 3) and :meth:`stuck_contacts`
+        (vertex_count,) bool (None: none) for a step from ``state``, as it is now (a checkpoint's state,
+        restored first)."""
         shares = np.asarray(shares, dtype=np.float64)
         V = self.model.vertex_count
         if shares.shape != (2, V, 3) or not np.isfinite(shares).all():
             raise ValueError(f"Solver.set_damping_shares: expected finite values of shape (2, {V}, 3), got "
                              f"shape {shares.shape}")
+        stuck = np.zeros(V, bool) if stuck_contacts is None else np.asarray(stuck_contacts)
+        if stuck.shape != (V,) or not np.isin(stuck, (0, 1)).all():
+            raise ValueError(f"Solver.set_damping_shares: stuck_contacts: expected {V} values of 0 or 1 (one per "
+                             f"vertex), got shape {stuck.shape}")
         self._cg.share_position.from_numpy(backend.to_real(shares[0]))
         self._cg.share_velocity.from_numpy(backend.to_real(shares[1]))
+        self._constraints.stuck.from_numpy(stuck.astype(np.int32))
         self._warm_state = (id(state), state.version)
 
     def reset_damping_shares(self) -> None:
-        """Cold starts for the next step's damping solves (the explicit kick alone)."""
+        """Cold starts for the next step's damping solves (the explicit kick alone), and no contact predicted
+        to stick."""
         self._cg.share_position.fill(0.0)
         self._cg.share_velocity.fill(0.0)
+        self._constraints.stuck.fill(0)
         self._warm_state = None
 
     def apply_targets(self, state: State, control: Control, dt: float) -> None:

@@ -14,7 +14,8 @@ the residual and search directions are filtered by the per-vertex projection.
 import taichi as ti
 
 from . import launch
-from .contact_kernels import KIND_FULL, KIND_NORMAL, contact_impulse, friction_position, friction_velocity, project
+from .contact_kernels import (KIND_FULL, KIND_NORMAL, contact_impulse, friction_position, friction_velocity,
+                              held_friction, project)
 from . import preconditioner as pc
 from .force_kernels import damping_corner_forces, damping_pass
 
@@ -44,7 +45,9 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
     """After the position solve in contact, in one launch: (M - h D) w of the solution cg.w (the damping frames
     of the last elastic pass), each normal-constrained vertex's impulse from it and cg.rhs, and Coulomb
     friction on cg.w (:func:`fem.contact_kernels.friction_position`, which releases the contacts that pull).
-    Returns the vertices that stick or were released."""
+    The contacts held by :func:`fem.contact_kernels.predict_sticking` are checked against the friction cone
+    (:func:`fem.contact_kernels.held_friction`). Returns the vertices that stick, were released or slide
+    after being held."""
     damping_pass(model, control, cg.w, cg.tet_u, cg.tet_v, cg.tet_force)
     changed = 0
     ti.loop_config(serialize=model.serial_vertices)
@@ -52,6 +55,9 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
         if cons.kind[i] == KIND_NORMAL:
             contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
             changed += friction_position(cons, cg.w, i, 2.0 * h)
+        elif cons.kind[i] == KIND_FULL and cons.contact[i] == 2:
+            changed += held_friction(cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False),
+                                     cg.rhs[i], model.vertex_mass[i], 2.0 * h)
     return changed
 
 
@@ -415,11 +421,14 @@ def _constrained(cons: ti.template(), i, value):
 
 
 @launch.kernel
-def advance_positions(model: ti.template(), x0: ti.template(), w: ti.template(), dt: float, x_out: ti.template()):
-    """x_out = x0 + dt w."""
+def advance_positions(model: ti.template(), cons: ti.template(), x0: ti.template(), w: ti.template(), dt: float,
+                      x_out: ti.template()):
+    """x_out = x0 + dt w, and each vertex's ``cons.stuck``: whether it ends this position update sticking (the
+    next substep's prediction, :func:`fem.contact_kernels.predict_sticking`)."""
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         x_out[i] = x0[i] + dt * w[i]
+        cons.stuck[i] = 1 if cons.contact[i] == 2 else 0
 
 
 @launch.kernel

@@ -103,14 +103,14 @@ def test_restored_shares_repeat_the_uninterrupted_runs_bits(taichi_f64):
     state, control = model.state(), model.control()
     state.set(positions=x0, velocities=v0)
     _run(model, solver, state, control, 6)
-    saved = state.positions(), state.velocities(), solver.damping_shares()
+    saved = state.positions(), state.velocities(), solver.damping_shares(), solver.stuck_contacts()
     _run(model, solver, state, control, 6)
     for restore in (True, False):
         resumed_model, resumed_solver, _, _ = _setup()
         resumed = resumed_model.state()
         resumed.set(positions=saved[0], velocities=saved[1])
         if restore:
-            resumed_solver.set_damping_shares(resumed, saved[2])
+            resumed_solver.set_damping_shares(resumed, saved[2], stuck_contacts=saved[3])
         _run(resumed_model, resumed_solver, resumed, resumed_model.control(), 6)
         same = np.array_equal(resumed.positions(), state.positions())
         assert same == restore
