@@ -202,34 +202,45 @@ def test_kill_9_then_resume_gives_the_uninterrupted_cache(scene_file, reference,
     assert read_shot_cache(cache)["complete"]
 
 
-def test_a_checkpoint_without_damping_shares_resumes_cold(scene_file, reference, monkeypatch):
-    """A cache written before the damping solves were warm-started has checkpoints without their shares: it
-    stays readable and resumes, with cold solves, to the uninterrupted run within the CG tolerance's imprint
-    (not to its bits)."""
+def test_checkpoints_without_warm_starts_resume_cold(scene_file, reference, monkeypatch):
+    """A cache written before the damping solves were warm-started has checkpoints without their shares and
+    without the contacts predicted to stick; one written between the two, without the contacts only. Both
+    stay readable and resume, to the uninterrupted run but not to its bits:
+
+    - shares missing (the contacts kept): cold solves, within the CG tolerance's imprint (measured 6e-8 m,
+      the points' f32 rounding), under 1e-5 of the motion;
+    - the contacts missing too, or alone: the first resumed substep also decides afresh which contacts stick
+      (on the normal-only solve, where the uninterrupted run checked held contacts against the friction
+      cone: docs/decisions.md, "sticking predicted"), so a few vertices stick or slip a substep apart:
+      measured 7.0e-6 m, under 1e-4 of the motion."""
+    import shutil
+
     import h5py
 
     from crowd.scene import read_scene
     from crowd.shot import run_shot
     from crowd.shot_cache import CHECKPOINT_OPTIONAL_ARRAYS
 
-    out = scene_file.parent / "old-checkpoint"
-    _run_interrupted_at_index_7(scene_file, out, monkeypatch)
-    with h5py.File(out / "shot.h5", "a") as f:
-        for group in f["checkpoints"].values():
-            for key in CHECKPOINT_OPTIONAL_ARRAYS:
-                del group[key]
-    checkpoint = read_checkpoint(out / "shot.h5")
-    assert checkpoint["index"] == 6 and not set(CHECKPOINT_OPTIONAL_ARRAYS) & set(checkpoint)
-    summary = run_shot(read_scene(scene_file), out, resume=True)
-    assert summary["resumed_after_frame"] == 7
-    resumed, ref = read_shot_cache(out / "shot.h5"), read_shot_cache(reference[0])
-    assert resumed["complete"] and resumed["frames_done"] == FRAME_END
-    _assert_same_frames(reference[0], out / "shot.h5", frames=7)
-    for name, character in ref["characters"].items():
-        points = resumed["characters"][name]["points"]
+    interrupted = scene_file.parent / "old-checkpoint"
+    _run_interrupted_at_index_7(scene_file, interrupted, monkeypatch)
+    ref = read_shot_cache(reference[0])
     moved = max(np.abs(c["points"][-1] - c["points"][0]).max() for c in ref["characters"].values())
-    differences = [np.abs(resumed["characters"][name]["points"][7:] - c["points"][7:]).max()
-                   for name, c in ref["characters"].items()]
-    assert max(differences) > 0.0  # cold solves: other bits
-    # the same solves to the same tolerance from another guess: measured 6e-8 m (the points' f32 rounding)
-    assert max(differences) < 1e-5 * moved
+    shares = ("share_position", "share_velocity")
+    for missing, bound in ((shares, 1e-5), (CHECKPOINT_OPTIONAL_ARRAYS, 1e-4), (("stuck_contacts",), 1e-4)):
+        out = scene_file.parent / ("old-checkpoint-" + "-".join(missing))
+        shutil.copytree(interrupted, out)
+        with h5py.File(out / "shot.h5", "a") as f:
+            for group in f["checkpoints"].values():
+                for key in missing:
+                    del group[key]
+        checkpoint = read_checkpoint(out / "shot.h5")
+        assert checkpoint["index"] == 6 and not set(missing) & set(checkpoint)
+        summary = run_shot(read_scene(scene_file), out, resume=True)
+        assert summary["resumed_after_frame"] == 7
+        resumed = read_shot_cache(out / "shot.h5")
+        assert resumed["complete"] and resumed["frames_done"] == FRAME_END
+        _assert_same_frames(reference[0], out / "shot.h5", frames=7)
+        differences = [np.abs(resumed["characters"][name]["points"][7:] - c["points"][7:]).max()
+                       for name, c in ref["characters"].items()]
+        assert max(differences) > 0.0, missing  # cold: other bits
+        assert max(differences) < bound * moved, (missing, max(differences))
