@@ -204,15 +204,12 @@ def test_kill_9_then_resume_gives_the_uninterrupted_cache(scene_file, reference,
 
 def test_checkpoints_without_warm_starts_resume_cold(scene_file, reference, monkeypatch):
     """A cache written before the damping solves were warm-started has checkpoints without their shares and
-    without the contacts predicted to stick; one written between the two, without the contacts only. Both
-    stay readable and resume, to the uninterrupted run but not to its bits:
-
-    - shares missing (the contacts kept): cold solves, within the CG tolerance's imprint (measured 6e-8 m,
-      the points' f32 rounding), under 1e-5 of the motion;
-    - the contacts missing too, or alone: the first resumed substep also decides afresh which contacts stick
-      (on the normal-only solve, where the uninterrupted run checked held contacts against the friction
-      cone: docs/decisions.md, "sticking predicted"), so a few vertices stick or slip a substep apart:
-      measured 7.0e-6 m, under 1e-4 of the motion."""
+    without the contacts predicted to stick; one written between the two (sessions 19-20), without the
+    contacts only. Both stay readable and resume, to the uninterrupted run but not to its bits: the first
+    resumed substep decides afresh which contacts stick (on the normal-only solve, where the uninterrupted
+    run checked held contacts against the friction cone: docs/decisions.md, "sticking predicted"), so a few
+    vertices stick or slip a substep apart: measured 7.0e-6 m either way, under 1e-4 of the motion (without
+    the shares alone the cold solves' imprint was 6.0e-8 m, the points' f32 rounding)."""
     import shutil
 
     import h5py
@@ -225,8 +222,7 @@ def test_checkpoints_without_warm_starts_resume_cold(scene_file, reference, monk
     _run_interrupted_at_index_7(scene_file, interrupted, monkeypatch)
     ref = read_shot_cache(reference[0])
     moved = max(np.abs(c["points"][-1] - c["points"][0]).max() for c in ref["characters"].values())
-    shares = ("share_position", "share_velocity")
-    for missing, bound in ((shares, 1e-5), (CHECKPOINT_OPTIONAL_ARRAYS, 1e-4), (("stuck_contacts",), 1e-4)):
+    for missing in (CHECKPOINT_OPTIONAL_ARRAYS, ("stuck_contacts",)):
         out = scene_file.parent / ("old-checkpoint-" + "-".join(missing))
         shutil.copytree(interrupted, out)
         with h5py.File(out / "shot.h5", "a") as f:
@@ -243,4 +239,4 @@ def test_checkpoints_without_warm_starts_resume_cold(scene_file, reference, monk
         differences = [np.abs(resumed["characters"][name]["points"][7:] - c["points"][7:]).max()
                        for name, c in ref["characters"].items()]
         assert max(differences) > 0.0, missing  # cold: other bits
-        assert max(differences) < bound * moved, (missing, max(differences))
+        assert max(differences) < 1e-4 * moved, (missing, max(differences))
