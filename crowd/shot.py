@@ -570,8 +570,8 @@ class Shot:
                              f"expected {x.shape} like its state")
         # Checkpoints written before contacts were predicted to stick have none: the run resumes as cold.
         stuck = np.asarray(checkpoint.get("stuck_contacts", np.zeros(len(x), np.uint8)))
-        if stuck.shape != (len(x),) or not np.isin(stuck, (0, 1)).all():
-            raise ValueError(f"resume: checkpoint stuck_contacts: expected {len(x)} values of 0 or 1 (one per "
+        if stuck.shape != (len(x),) or not np.isin(stuck, (0, 1, 2)).all():
+            raise ValueError(f"resume: checkpoint stuck_contacts: expected {len(x)} values of 0, 1 or 2 (one per "
                              f"vertex), got shape {stuck.shape}")
         if self.ranks.size > 1:  # the single-process checkpoint: this rank's characters' parts of it
             layout = self._global_layout(self.ranks.rank)
@@ -585,7 +585,7 @@ class Shot:
                                             "start_centroids")}}
         state.x.from_numpy(x.astype(state.x.to_numpy().dtype))
         state.v.from_numpy(v.astype(state.v.to_numpy().dtype))
-        self.solver.set_damping_shares(state, np.stack(shares), stuck_contacts=stuck.astype(bool))
+        self.solver.set_damping_shares(state, np.stack(shares), stuck_contacts=stuck.astype(np.uint8))
         acc = np.asarray(checkpoint["body_acceleration"])
         control.body_acceleration.from_numpy(acc.astype(control.body_acceleration.to_numpy().dtype))
         for i, rotation in zip(self.instances, np.asarray(checkpoint["placement_rotation"])):

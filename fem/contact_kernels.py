@@ -14,6 +14,16 @@ A contact that ended the last position update sticking and is found again is pre
 (:func:`predict_sticking`): it enters the position solve held, at the surface's tangential velocity. After
 the solve the whole constraint impulse c = (A w - rhs) / m of such a vertex is known, and it stays stuck if c
 lies in the friction cone, |c_t| <= mu c_n (docs/decisions.md, "sticking predicted").
+
+A held contact that leaves the cone *slips* (``contact`` 3): it is normal-constrained, its friction acts on its
+own velocity after the solves (:func:`friction_position`, :func:`sliding_friction`), and while it stays in contact it is not held
+again, even where that friction stops it (docs/decisions.md, "slipping contacts"): the coupled solve has just
+found that holding it takes more than the cone allows, and the decoupled test would hold it again in the
+next substep, a stick-slip at the substep's scale that re-solved every substep.
+
+``contact`` per vertex: 0 none, 1 sliding, 2 sticking, 3 slipping. ``stuck``, the memory of the next
+substep: 1 where the last position update ended sticking (:data:`STUCK_HELD`), 2 where it ended slipping
+(:data:`STUCK_SLIPPING`).
 """
 
 import taichi as ti
@@ -23,6 +33,15 @@ from . import launch
 KIND_FREE = 0
 KIND_FULL = 1
 KIND_NORMAL = 2
+
+#: A slipping contact is held again once friction could stop it with this share of its budget to spare:
+#: well inside the cone, not at the edge where the decoupled and the coupled tests disagree.
+RESTICK = 0.5
+
+#: ``contact`` codes of a vertex in the current substep.
+CONTACT_NONE, CONTACT_SLIDING, CONTACT_STUCK, CONTACT_SLIPPING = 0, 1, 2, 3
+#: ``stuck`` codes, what the last position update ended in: predicted to stick, or slipping.
+STUCK_NONE, STUCK_HELD, STUCK_SLIPPING = 0, 1, 2
 
 #: Depth [m] above which a contact counts as pushed out of the surface in its substep (not released when its
 #: impulse pulls): above the round-off of float32 positions of a few metres (their spacing is 2.4e-7 m at 3 m).
@@ -99,7 +118,7 @@ def predict_sticking(model: ti.template(), cons: ti.template()) -> ti.i32:
     held = 0
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
-        if cons.kind[i] == KIND_NORMAL and cons.stuck[i] != 0:
+        if cons.kind[i] == KIND_NORMAL and cons.stuck[i] == STUCK_HELD:
             n = cons.normal[i]
             surface = cons.surface_velocity[i]
             cons.kind[i] = KIND_FULL
@@ -128,7 +147,7 @@ def held_friction(cons: ti.template(), i, applied, rhs, mass, dt):
     elif (c - c_n * n).norm() > cons.friction[i] * ti.max(c_n, 0.0):
         cons.kind[i] = KIND_NORMAL
         cons.velocity[i] = n.dot(cons.velocity[i]) * n
-        cons.contact[i] = 1
+        cons.contact[i] = CONTACT_SLIPPING
         changed = 1
     return changed
 
@@ -138,8 +157,10 @@ def friction_position(cons: ti.template(), w: ti.template(), i, dt):
     """Coulomb friction on vertex i's v^{n+1/2} (``w``) from its impulse, if it is normal-constrained; a
     sticking vertex becomes fully constrained. A contact whose impulse pulls (n . c < 0: the body would leave
     the surface) is released instead, free in the re-solve, unless its constraint pushes it out of the surface
-    (:func:`_pushed_out`; there the impulse is the push-out's, which released would become velocity). Returns
-    1 if it sticks or is released, else 0. dt: the substep [s]."""
+    (:func:`_pushed_out`; there the impulse is the push-out's, which released would become velocity). A vertex
+    that ended the last position update slipping (``stuck`` 2) is not held where friction stops it: it
+    slips on (``contact`` 3), stopped by its own velocity's friction alone. Returns 1 if it sticks or is
+    released, else 0. dt: the substep [s]."""
     changed = 0
     if cons.kind[i] == KIND_NORMAL and cons.impulse[i] < 0.0 and not _pushed_out(cons, i, dt):
         cons.kind[i] = KIND_FREE
@@ -149,16 +170,55 @@ def friction_position(cons: ti.template(), w: ti.template(), i, dt):
         vt = _tangential(cons, i, w[i])
         speed = vt.norm()
         budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
-        if speed <= budget:
+        if speed <= budget and cons.stuck[i] == STUCK_SLIPPING and speed > RESTICK * budget:
+            w[i] -= vt
+            cons.contact[i] = CONTACT_SLIPPING
+        elif speed <= budget:
             w[i] -= vt
             cons.kind[i] = KIND_FULL
             cons.velocity[i] = w[i]
-            cons.contact[i] = 2
+            cons.contact[i] = CONTACT_STUCK
             changed = 1
         else:
             w[i] -= vt * (budget / speed)
-            cons.contact[i] = 1
+            cons.contact[i] = CONTACT_SLIPPING if cons.stuck[i] == STUCK_SLIPPING else CONTACT_SLIDING
     return changed
+
+
+@ti.func
+def _coulomb(cons: ti.template(), w: ti.template(), i):
+    """Coulomb friction on vertex i's velocity ``w`` from its impulse: its tangential velocity relative to the
+    surface stops if at most mu times the impulse, else loses that much."""
+    vt = _tangential(cons, i, w[i])
+    speed = vt.norm()
+    budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+    if speed <= budget:
+        w[i] -= vt
+    else:
+        w[i] -= vt * (budget / speed)
+
+
+@launch.kernel
+def sliding_friction(model: ti.template(), cons: ti.template(), w: ti.template()):
+    """After the friction re-solve: kinetic friction again on the v^{n+1/2} (``w``) of each sliding or
+    slipping vertex (normal-constrained, ``contact`` 1 or 3) whose tangential speed relative to the surface is
+    still above mu times the impulse :func:`friction_position` or :func:`held_friction` took: it loses that
+    much of it, as it would have without the re-solve. One the re-solve slowed to within that budget keeps the
+    re-solve's velocity (stopping it unheld made resting contacts jitter; holding it needs another solve).
+
+    The re-solve leaves these vertices' tangential velocity free, so friction's reduction of it was only the
+    re-solve's starting guess; every body of an arena re-solves when any of its vertices sticks, slides or is
+    released, and a block sliding to a stop beside a body that did so in every substep went 1.88 times its
+    Coulomb distance (docs/decisions.md, "friction through the re-solve")."""
+    ti.loop_config(serialize=model.serial_vertices)
+    for i in range(model.vertex_count):
+        if cons.kind[i] == KIND_NORMAL and (cons.contact[i] == CONTACT_SLIDING
+                                            or cons.contact[i] == CONTACT_SLIPPING):
+            vt = _tangential(cons, i, w[i])
+            speed = vt.norm()
+            budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
+            if speed > budget:
+                w[i] -= vt * (budget / speed)
 
 
 @launch.kernel
@@ -171,7 +231,7 @@ def velocity_constraints(model: ti.template(), control: ti.template(), cons: ti.
     for i in range(model.vertex_count):
         if control.vertex_pinned[i] == 0 and cons.contact[i] != 0:
             target = cons.surface_velocity[i]
-            if cons.contact[i] == 2:
+            if cons.contact[i] == CONTACT_STUCK:
                 cons.kind[i] = KIND_FULL
                 cons.velocity[i] = target
             else:
@@ -184,10 +244,4 @@ def velocity_constraints(model: ti.template(), control: ti.template(), cons: ti.
 def friction_velocity(control: ti.template(), cons: ti.template(), v: ti.template(), i):
     """Kinetic or static friction on vertex i's v^{n+1} if it slides, from the velocity update's impulse."""
     if control.vertex_pinned[i] == 0 and cons.kind[i] == KIND_NORMAL:
-        vt = _tangential(cons, i, v[i])
-        speed = vt.norm()
-        budget = cons.friction[i] * ti.max(cons.impulse[i], 0.0)
-        if speed <= budget:
-            v[i] -= vt
-        else:
-            v[i] -= vt * (budget / speed)
+        _coulomb(cons, v, i)

@@ -54,7 +54,8 @@ class VertexConstraints:
     the Coulomb ``friction`` coefficient and the touched surface's ``surface_velocity`` [m/s].
 
     ``stuck`` (vertex_count,) i32 outlives the substep: 1 where the vertex ended the last position update
-    sticking (``contact == 2``), the prediction of :func:`fem.contact_kernels.predict_sticking`.
+    sticking (``contact == 2``), the prediction of :func:`fem.contact_kernels.predict_sticking`; 2 where it
+    ended slipping (``contact == 3``), which keeps it from being held while it stays in contact.
     """
 
     def __init__(self, vertex_count: int):
@@ -245,6 +246,8 @@ class Solver:
             if self.agree(bool(sk.position_friction(m, control, cons, self._cg, h))):
                 it_pos += self._solve_damping(control, self._w, h)
                 resolves += 1
+                # The re-solve left the sliding contacts' tangential velocity free: their kinetic friction again.
+                ck.sliding_friction(m, cons, self._w)
             contacts = ck.count_contacts(m, cons)
         it_vol_pos = it_vol_vel = 0
         if self.volume is not None:
@@ -291,25 +294,26 @@ class Solver:
         return np.stack([cg.share_position.to_numpy(), cg.share_velocity.to_numpy()]).astype(np.float64)
 
     def stuck_contacts(self) -> np.ndarray:
-        """Per vertex (vertex_count,) bool: whether it ended the last step's position update sticking to a
+        """Per vertex (vertex_count,) uint8: 1 where it ended the last step's position update sticking to a
         collider, which the next step from the State that step ended in predicts to stick again
-        (:func:`fem.contact_kernels.predict_sticking`); like :meth:`damping_shares`, part of what a re-sim
-        must restore to repeat a run's bits."""
-        return self._constraints.stuck.to_numpy() != 0
+        (:func:`fem.contact_kernels.predict_sticking`), 2 where it ended slipping (not held again while in
+        contact), else 0; like :meth:`damping_shares`, part of what a re-sim must restore to repeat a run's
+        bits."""
+        return self._constraints.stuck.to_numpy().astype(np.uint8)
 
     def set_damping_shares(self, state: State, shares: np.ndarray, stuck_contacts=None) -> None:
         """Restore :meth:`damping_shares` ``shares`` (2, vertex_count, 3) and :meth:`stuck_contacts`
-        (vertex_count,) bool (None: none) for a step from ``state``, as it is now (a checkpoint's state,
-        restored first)."""
+        (vertex_count,) of 0, 1 or 2 (bools are 0 and 1; None: none) for a step from ``state``, as it is now (a
+        checkpoint's state, restored first)."""
         shares = np.asarray(shares, dtype=np.float64)
         V = self.model.vertex_count
         if shares.shape != (2, V, 3) or not np.isfinite(shares).all():
             raise ValueError(f"Solver.set_damping_shares: expected finite values of shape (2, {V}, 3), got "
                              f"shape {shares.shape}")
-        stuck = np.zeros(V, bool) if stuck_contacts is None else np.asarray(stuck_contacts)
-        if stuck.shape != (V,) or not np.isin(stuck, (0, 1)).all():
-            raise ValueError(f"Solver.set_damping_shares: stuck_contacts: expected {V} values of 0 or 1 (one per "
-                             f"vertex), got shape {stuck.shape}")
+        stuck = np.zeros(V, np.uint8) if stuck_contacts is None else np.asarray(stuck_contacts)
+        if stuck.shape != (V,) or not np.isin(stuck, (0, 1, 2)).all():
+            raise ValueError(f"Solver.set_damping_shares: stuck_contacts: expected {V} values of 0, 1 or 2 (one "
+                             f"per vertex), got shape {stuck.shape}")
         self._cg.share_position.from_numpy(backend.to_real(shares[0]))
         self._cg.share_velocity.from_numpy(backend.to_real(shares[1]))
         self._constraints.stuck.from_numpy(stuck.astype(np.int32))

@@ -14,8 +14,9 @@ the residual and search directions are filtered by the per-vertex projection.
 import taichi as ti
 
 from . import launch
-from .contact_kernels import (KIND_FULL, KIND_NORMAL, contact_impulse, friction_position, friction_velocity,
-                              held_friction, project)
+from .contact_kernels import (CONTACT_SLIPPING, CONTACT_STUCK, KIND_FULL, KIND_NORMAL, STUCK_HELD, STUCK_NONE,
+                              STUCK_SLIPPING, contact_impulse, friction_position, friction_velocity, held_friction,
+                              project)
 from . import preconditioner as pc
 from .force_kernels import damping_corner_forces, damping_pass
 
@@ -55,7 +56,7 @@ def position_friction(model: ti.template(), control: ti.template(), cons: ti.tem
         if cons.kind[i] == KIND_NORMAL:
             contact_impulse(model, cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False), cg.rhs[i])
             changed += friction_position(cons, cg.w, i, 2.0 * h)
-        elif cons.kind[i] == KIND_FULL and cons.contact[i] == 2:
+        elif cons.kind[i] == KIND_FULL and cons.contact[i] == CONTACT_STUCK:
             changed += held_friction(cons, i, _apply_vertex(model, cons, cg.tet_force, cg.w, h, i, False),
                                      cg.rhs[i], model.vertex_mass[i], 2.0 * h)
     return changed
@@ -424,11 +425,16 @@ def _constrained(cons: ti.template(), i, value):
 def advance_positions(model: ti.template(), cons: ti.template(), x0: ti.template(), w: ti.template(), dt: float,
                       x_out: ti.template()):
     """x_out = x0 + dt w, and each vertex's ``cons.stuck``: whether it ends this position update sticking (the
-    next substep's prediction, :func:`fem.contact_kernels.predict_sticking`)."""
+    next substep's prediction, :func:`fem.contact_kernels.predict_sticking`) or slipping."""
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         x_out[i] = x0[i] + dt * w[i]
-        cons.stuck[i] = 1 if cons.contact[i] == 2 else 0
+        stuck = STUCK_NONE
+        if cons.contact[i] == CONTACT_STUCK:
+            stuck = STUCK_HELD
+        elif cons.contact[i] == CONTACT_SLIPPING:
+            stuck = STUCK_SLIPPING
+        cons.stuck[i] = stuck
 
 
 @launch.kernel

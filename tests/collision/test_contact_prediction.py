@@ -185,7 +185,9 @@ def test_held_contacts_pushed_out_of_the_friction_cone_slide_at_coulomb_accelera
     solver.step(state, state, control, 1.0 / 240.0, colliders=[floor])
     assert solver.last_held_contacts == bottom.sum()
     assert solver.last_position_resolves == 1
-    assert solver.stuck_contacts().sum() < bottom.sum(), "held contacts left the cone"
+    memory = solver.stuck_contacts()
+    assert (memory == 1).sum() < bottom.sum(), "held contacts left the cone"
+    assert (memory[bottom] != 0).all(), "those that left it slip on, not held again in the next substep"
     mass = model.host_mass
     times, along = [], []
     t = 1.0 / 240.0
@@ -245,7 +247,7 @@ def test_restoring_the_stuck_contacts_repeats_the_uninterrupted_runs_bits(taichi
 def test_stuck_contacts_of_the_wrong_shape_are_refused(taichi_f64):
     mesh, model, solver = _block(damping=0.1)
     shares = np.zeros((2, model.vertex_count, 3))
-    with pytest.raises(ValueError, match=r"stuck_contacts: expected 27 values of 0 or 1"):
+    with pytest.raises(ValueError, match=r"stuck_contacts: expected 27 values of 0, 1 or 2"):
         solver.set_damping_shares(model.state(), shares, stuck_contacts=np.zeros(26, bool))
-    with pytest.raises(ValueError, match=r"stuck_contacts: expected 27 values of 0 or 1"):
-        solver.set_damping_shares(model.state(), shares, stuck_contacts=np.full(27, 2))
+    with pytest.raises(ValueError, match=r"stuck_contacts: expected 27 values of 0, 1 or 2"):
+        solver.set_damping_shares(model.state(), shares, stuck_contacts=np.full(27, 3))

@@ -1,5 +1,6 @@
 """The ground plane against closed forms: static sag under self-weight without sinking, Coulomb sliding
-distance v0^2 / (2 mu g), frictionless sliding at constant speed, and no penetration in a drop."""
+distance v0^2 / (2 mu g) (alone, and in an arena that re-solves every substep), frictionless sliding at
+constant speed, and no penetration in a drop."""
 
 import numpy as np
 import pytest
@@ -54,6 +55,41 @@ def test_sliding_block_stops_after_coulomb_distance(taichi_f64, mu):
     distance = state.positions()[:, 0].mean() - mesh.vertices[:, 0].mean()
     assert distance == pytest.approx(v0 ** 2 / (2 * mu * G), rel=0.02)
     assert np.abs(state.velocities()[:, 0]).max() < 1e-3, "the block did not come to rest"
+
+
+def test_sliding_block_stops_after_coulomb_distance_while_the_arena_re_solves(taichi_f64):
+    """The same slide beside a resting block whose contacts stick afresh every substep (its stuck memory
+    cleared before each step), so the arena runs a friction re-solve in every substep: the sliding block's
+    friction must not depend on that (before the fix it went 1.88 times the Coulomb distance)."""
+    from fem.model import ModelBuilder
+    from fem.solver import Solver
+
+    mu = 0.5
+    material = Corotated(youngs_modulus=1e6, poisson_ratio=0.3, density=500.0)
+    slider = box_tet_mesh((2, 1, 2), (0.2, 0.1, 0.2))
+    builder = ModelBuilder()
+    builder.add_body(slider, material, damping=0.001)
+    builder.add_body(box_tet_mesh((2, 1, 2), (0.2, 0.1, 0.2), origin=(3.0, 0.0, 0.0)), material, damping=0.001)
+    model = builder.finalize()
+    solver = Solver(model, gravity=(0.0, -G, 0.0))
+    floor = ColliderPlane(friction=mu)
+    state, control = model.state(), model.control()
+    v0 = 1.0
+    v = np.zeros((model.vertex_count, 3))
+    v[:slider.vertex_count, 0] = v0
+    state.set(velocities=v)
+    dt = solver.stable_dt(state, control)
+    steps = int(np.ceil(1.5 * v0 / (mu * G) / dt))
+    resolves = 0
+    for _ in range(steps):
+        solver.reset_damping_shares()  # the resting block's contacts stick afresh: a re-solve every substep
+        solver.step(state, state, control, dt, colliders=[floor])
+        resolves += solver.last_position_resolves
+    assert resolves == steps, "the arena re-solved in every substep"
+    x = state.positions()[:slider.vertex_count]
+    distance = x[:, 0].mean() - slider.vertices[:, 0].mean()
+    assert distance == pytest.approx(v0 ** 2 / (2 * mu * G), rel=0.02)
+    assert np.abs(state.velocities()[:slider.vertex_count, 0]).max() < 1e-3, "the block did not come to rest"
 
 
 def test_frictionless_block_keeps_sliding(taichi_f64):
