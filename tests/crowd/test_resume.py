@@ -207,9 +207,12 @@ def test_checkpoints_without_warm_starts_resume_cold(scene_file, reference, monk
     without the contacts predicted to stick; one written between the two (sessions 19-20), without the
     contacts only. Both stay readable and resume, to the uninterrupted run but not to its bits: the first
     resumed substep decides afresh which contacts stick (on the normal-only solve, where the uninterrupted
-    run checked held contacts against the friction cone: docs/decisions.md, "sticking predicted"), so a few
-    vertices stick or slip a substep apart: measured 7.0e-6 m either way, under 1e-4 of the motion (without
-    the shares alone the cold solves' imprint was 6.0e-8 m, the points' f32 rounding)."""
+    run checked held contacts against the friction cone: docs/decisions.md, "sticking predicted"), and
+    the contacts that were slipping are held again until they leave the cone once more (docs/decisions.md,
+    "friction through the re-solve, slipping contacts"), so a few vertices stick or slip a substep or two
+    apart. Measured: 7.0e-6 m either way while the memory was one substep's sticking (session 21), 3.2e-5 m
+    (1.2e-4 of the motion) with slipping remembered too; bounded by 3e-4 of the motion (without the shares
+    alone the cold solves' imprint was 6.0e-8 m, the points' f32 rounding)."""
     import shutil
 
     import h5py
@@ -239,4 +242,4 @@ def test_checkpoints_without_warm_starts_resume_cold(scene_file, reference, monk
         differences = [np.abs(resumed["characters"][name]["points"][7:] - c["points"][7:]).max()
                        for name, c in ref["characters"].items()]
         assert max(differences) > 0.0, missing  # cold: other bits
-        assert max(differences) < 1e-4 * moved, (missing, max(differences))
+        assert max(differences) < 3e-4 * moved, (missing, max(differences))
