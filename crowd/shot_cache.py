@@ -18,8 +18,9 @@ Layout (``docs/scenes.md``), format ``crowdsim.shot``, version 1:
 - ``checkpoints/<index>`` (index: 0-based frame, 6 digits) every ``checkpoint_every`` frames: the whole
   simulation state after that frame (``x``, ``v`` and the damping solves' warm starts ``share_position``,
   ``share_velocity`` (vertex_count, 3) in the kernel precision and ``stuck_contacts`` (vertex_count,) uint8,
-  the contacts predicted to stick in the next substep (1) and those slipping (2) (caches from before the warm starts lack the shares,
-  those from before the prediction the contacts; such a checkpoint resumes cold), ``body_acceleration``,
+  the contacts predicted to stick in the next substep (1) and those slipping (2) (caches from before the
+  warm starts lack the shares, those from before the prediction the contacts; such a checkpoint resumes
+  cold; those from before session 22 have no 2), ``body_acceleration``,
   ``placement_rotation`` (characters, 3, 3), NaN where none, ``deviation``, ``start_centroids``; attributes
   ``index``, ``rest_time``, ``step_count``, ``substeps``, ``contacts``, ``max_depth``, ``max_kinetic``,
   ``energy_start`` (JSON)), written after the frame's data, so ``crowd run --resume`` continues from it;

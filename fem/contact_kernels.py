@@ -16,10 +16,12 @@ the solve the whole constraint impulse c = (A w - rhs) / m of such a vertex is k
 lies in the friction cone, |c_t| <= mu c_n (docs/decisions.md, "sticking predicted").
 
 A held contact that leaves the cone *slips* (``contact`` 3): it is normal-constrained, its friction acts on its
-own velocity after the solves (:func:`friction_position`, :func:`sliding_friction`), and while it stays in contact it is not held
-again, even where that friction stops it (docs/decisions.md, "slipping contacts"): the coupled solve has just
-found that holding it takes more than the cone allows, and the decoupled test would hold it again in the
-next substep, a stick-slip at the substep's scale that re-solved every substep.
+own velocity after the solves (:func:`friction_position`, :func:`sliding_friction`), and it is held again only
+once friction could stop it with :data:`RESTICK` of its budget to spare (docs/decisions.md, "friction through
+the re-solve, slipping contacts"): the coupled solve has just found that holding it takes more than the cone
+allows, and the decoupled test would hold it again in the next substep, beyond the cone, a stick-slip at the
+substep's scale. After a friction re-solve, which leaves the tangential velocity of sliding and slipping
+vertices free, their kinetic friction is applied again (:func:`sliding_friction`).
 
 ``contact`` per vertex: 0 none, 1 sliding, 2 sticking, 3 slipping. ``stuck``, the memory of the next
 substep: 1 where the last position update ended sticking (:data:`STUCK_HELD`), 2 where it ended slipping
@@ -158,9 +160,9 @@ def friction_position(cons: ti.template(), w: ti.template(), i, dt):
     sticking vertex becomes fully constrained. A contact whose impulse pulls (n . c < 0: the body would leave
     the surface) is released instead, free in the re-solve, unless its constraint pushes it out of the surface
     (:func:`_pushed_out`; there the impulse is the push-out's, which released would become velocity). A vertex
-    that ended the last position update slipping (``stuck`` 2) is not held where friction stops it: it
-    slips on (``contact`` 3), stopped by its own velocity's friction alone. Returns 1 if it sticks or is
-    released, else 0. dt: the substep [s]."""
+    that ended the last position update slipping (``stuck`` 2) slips on (``contact`` 3), stopped by its own
+    velocity's friction alone, unless friction could stop it with :data:`RESTICK` of its budget to spare: then
+    it sticks. Returns 1 if it sticks or is released, else 0. dt: the substep [s]."""
     changed = 0
     if cons.kind[i] == KIND_NORMAL and cons.impulse[i] < 0.0 and not _pushed_out(cons, i, dt):
         cons.kind[i] = KIND_FREE
@@ -209,7 +211,7 @@ def sliding_friction(model: ti.template(), cons: ti.template(), w: ti.template()
     The re-solve leaves these vertices' tangential velocity free, so friction's reduction of it was only the
     re-solve's starting guess; every body of an arena re-solves when any of its vertices sticks, slides or is
     released, and a block sliding to a stop beside a body that did so in every substep went 1.88 times its
-    Coulomb distance (docs/decisions.md, "friction through the re-solve")."""
+    Coulomb distance (docs/decisions.md, "friction through the re-solve, slipping contacts")."""
     ti.loop_config(serialize=model.serial_vertices)
     for i in range(model.vertex_count):
         if cons.kind[i] == KIND_NORMAL and (cons.contact[i] == CONTACT_SLIDING

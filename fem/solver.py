@@ -55,7 +55,7 @@ class VertexConstraints:
 
     ``stuck`` (vertex_count,) i32 outlives the substep: 1 where the vertex ended the last position update
     sticking (``contact == 2``), the prediction of :func:`fem.contact_kernels.predict_sticking`; 2 where it
-    ended slipping (``contact == 3``), which keeps it from being held while it stays in contact.
+    ended slipping (``contact == 3``), which keeps it from being held again until well inside the cone.
     """
 
     def __init__(self, vertex_count: int):
@@ -296,8 +296,8 @@ class Solver:
     def stuck_contacts(self) -> np.ndarray:
         """Per vertex (vertex_count,) uint8: 1 where it ended the last step's position update sticking to a
         collider, which the next step from the State that step ended in predicts to stick again
-        (:func:`fem.contact_kernels.predict_sticking`), 2 where it ended slipping (not held again while in
-        contact), else 0; like :meth:`damping_shares`, part of what a re-sim must restore to repeat a run's
+        (:func:`fem.contact_kernels.predict_sticking`), 2 where it ended slipping (held again only well inside
+        the friction cone), else 0; like :meth:`damping_shares`, part of what a re-sim must restore to repeat a run's
         bits."""
         return self._constraints.stuck.to_numpy().astype(np.uint8)
 
