@@ -60,7 +60,7 @@ def test_sliding_block_stops_after_coulomb_distance(taichi_f64, mu):
 def test_sliding_block_stops_after_coulomb_distance_while_the_arena_re_solves(taichi_f64):
     """The same slide beside a resting block whose contacts stick afresh every substep (its stuck memory
     cleared before each step), so the arena runs a friction re-solve in every substep: the sliding block's
-    friction must not depend on that (before the fix it went 1.88 times the Coulomb distance)."""
+    friction must not depend on that (before the fix it went 1.88 times the Coulomb distance at 1 m/s)."""
     from fem.model import ModelBuilder
     from fem.solver import Solver
 
@@ -74,7 +74,7 @@ def test_sliding_block_stops_after_coulomb_distance_while_the_arena_re_solves(ta
     solver = Solver(model, gravity=(0.0, -G, 0.0))
     floor = ColliderPlane(friction=mu)
     state, control = model.state(), model.control()
-    v0 = 1.0
+    v0 = 0.5  # half the speed of the test above: a quarter of the distance in half the substeps
     v = np.zeros((model.vertex_count, 3))
     v[:slider.vertex_count, 0] = v0
     state.set(velocities=v)
